@@ -1,0 +1,31 @@
+# The front door: `make demo` and `make test` set up everything from nothing.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed-stamp
+export MUJOCO_GL ?= egl
+
+.PHONY: demo test bench proto clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/polybot run scenarios/g2_grow_arm.toml --transport zenoh --out runs/demo
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+bench: $(STAMP)
+	$(PY) bench/realtime_factor.py
+
+# Regenerate the protobuf code after editing bus/proto/polybot.proto.
+proto: $(STAMP)
+	$(PY) -m pip install --quiet -e '.[dev]'
+	cd bus/proto && ../../$(PY) -m grpc_tools.protoc -I. --python_out=. polybot.proto
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache

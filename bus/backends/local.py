@@ -1,0 +1,181 @@
+"""The in-process backend: a hub per channel name, like python-can's ``virtual``.
+
+Every transport opened on the same ``channel`` in one process shares a hub.
+Publications and token events go through one FIFO; whichever thread finds the
+FIFO idle drains it and runs the callbacks, so delivery never recurses, keeps
+causal order (a reply published from a callback lands after what caused it)
+and, in a single-threaded run, is fully deterministic.
+"""
+
+from __future__ import annotations
+
+import itertools
+import threading
+from collections import deque
+from collections.abc import Callable
+from typing import ClassVar
+
+from bus.errors import TransportError
+from bus.transport import Handle, SampleCallback, TokenCallback, Transport, keyexpr_matches
+
+
+class _LocalHandle(Handle):
+    def __init__(self, undeclare: Callable[[], None]) -> None:
+        self._undeclare: Callable[[], None] | None = undeclare
+
+    def undeclare(self) -> None:
+        if self._undeclare is not None:
+            undeclare, self._undeclare = self._undeclare, None
+            undeclare()
+
+
+class LocalHub:
+    """The shared medium of one local channel."""
+
+    _hubs: ClassVar[dict[str, LocalHub]] = {}
+    _hubs_lock: ClassVar[threading.Lock] = threading.Lock()
+
+    @classmethod
+    def named(cls, channel: str) -> LocalHub:
+        with cls._hubs_lock:
+            hub = cls._hubs.get(channel)
+            if hub is None:
+                hub = cls._hubs[channel] = LocalHub()
+            return hub
+
+    def __init__(self) -> None:
+        self._lock = threading.RLock()
+        self._ids = itertools.count()
+        self._subs: dict[int, tuple[str, SampleCallback]] = {}
+        self._watchers: dict[int, tuple[str, TokenCallback]] = {}
+        self._tokens: dict[str, int] = {}
+        self._route_cache: dict[str, list[SampleCallback]] = {}
+        self._fifo: deque[Callable[[], None]] = deque()
+        self._draining = False
+
+    # -- delivery ---------------------------------------------------------
+    def _post(self, event: Callable[[], None]) -> None:
+        with self._lock:
+            self._fifo.append(event)
+            if self._draining:
+                return
+            self._draining = True
+        try:
+            while True:
+                with self._lock:
+                    if not self._fifo:
+                        self._draining = False
+                        return
+                    event = self._fifo.popleft()
+                event()
+        except BaseException:
+            with self._lock:
+                self._draining = False
+            raise
+
+    def publish(self, key: str, payload: bytes) -> None:
+        with self._lock:
+            targets = self._route_cache.get(key)
+            if targets is None:
+                targets = [cb for expr, cb in self._subs.values() if keyexpr_matches(expr, key)]
+                self._route_cache[key] = targets
+
+        def deliver() -> None:
+            for callback in targets:
+                callback(key, payload)
+
+        self._post(deliver)
+
+    def subscribe(self, keyexpr: str, callback: SampleCallback) -> int:
+        with self._lock:
+            sid = next(self._ids)
+            self._subs[sid] = (keyexpr, callback)
+            self._route_cache.clear()
+            return sid
+
+    def unsubscribe(self, sid: int) -> None:
+        with self._lock:
+            if self._subs.pop(sid, None) is not None:
+                self._route_cache.clear()
+
+    # -- liveliness -------------------------------------------------------
+    def _notify(self, key: str, alive: bool) -> None:
+        with self._lock:
+            watchers = [cb for expr, cb in self._watchers.values() if keyexpr_matches(expr, key)]
+        self._post(lambda: [cb(key, alive) for cb in watchers])
+
+    def add_token(self, key: str) -> None:
+        with self._lock:
+            self._tokens[key] = self._tokens.get(key, 0) + 1
+            first = self._tokens[key] == 1
+        if first:
+            self._notify(key, True)
+
+    def drop_token(self, key: str) -> None:
+        with self._lock:
+            count = self._tokens.get(key, 0) - 1
+            if count > 0:
+                self._tokens[key] = count
+                return
+            self._tokens.pop(key, None)
+        self._notify(key, False)
+
+    def watch(self, keyexpr: str, callback: TokenCallback) -> int:
+        with self._lock:
+            wid = next(self._ids)
+            self._watchers[wid] = (keyexpr, callback)
+            alive = [k for k in self._tokens if keyexpr_matches(keyexpr, k)]
+        for key in alive:
+            self._post(lambda key=key: callback(key, True))
+        return wid
+
+    def unwatch(self, wid: int) -> None:
+        with self._lock:
+            self._watchers.pop(wid, None)
+
+
+class LocalTransport(Transport):
+    """In-process transport; the same semantics as the networked backends."""
+
+    backend = "local"
+
+    def __init__(self, channel: str = "default") -> None:
+        self._hub = LocalHub.named(channel)
+        self._handles: list[Handle] = []
+        self._closed = False
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise TransportError("this local transport is closed; open a new one")
+
+    def _keep(self, undeclare: Callable[[], None]) -> Handle:
+        handle = _LocalHandle(undeclare)
+        self._handles.append(handle)
+        return handle
+
+    def publish(self, key: str, payload: bytes) -> None:
+        self._check_open()
+        self._hub.publish(key, bytes(payload))
+
+    def subscribe(self, keyexpr: str, callback: SampleCallback) -> Handle:
+        self._check_open()
+        sid = self._hub.subscribe(keyexpr, callback)
+        return self._keep(lambda: self._hub.unsubscribe(sid))
+
+    def declare_token(self, key: str) -> Handle:
+        self._check_open()
+        self._hub.add_token(key)
+        return self._keep(lambda: self._hub.drop_token(key))
+
+    def watch_tokens(self, keyexpr: str, callback: TokenCallback) -> Handle:
+        self._check_open()
+        wid = self._hub.watch(keyexpr, callback)
+        return self._keep(lambda: self._hub.unwatch(wid))
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for handle in reversed(self._handles):
+            handle.undeclare()
+        self._handles.clear()

@@ -1,0 +1,120 @@
+"""The Zenoh backend (zenoh-python 1.x).
+
+Publishers block on congestion instead of dropping (Zenoh's default for puts
+is to drop), because lockstep counts on every message arriving. Every
+publication uses one priority, so that a single router forwards them in the
+order they were sent: lockstep reproducibility relies on that FIFO order
+(docs/architecture.md, "Time").
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+import zenoh
+
+from bus.errors import TransportError
+from bus.transport import Handle, SampleCallback, TokenCallback, Transport
+from bus.zenoh_config import ZenohSettings, build_config
+
+_log_initialised = False
+
+
+class _ZenohHandle(Handle):
+    def __init__(self, entity: Any) -> None:
+        self._entity: Any = entity
+
+    def undeclare(self) -> None:
+        if self._entity is not None:
+            entity, self._entity = self._entity, None
+            try:
+                entity.undeclare()
+            except zenoh.ZError:
+                pass  # the session is already closed
+
+
+class ZenohTransport(Transport):
+    """A Zenoh session behind the :class:`~bus.transport.Transport` interface."""
+
+    backend = "zenoh"
+
+    def __init__(self, settings: ZenohSettings | None = None, **kwargs: Any) -> None:
+        global _log_initialised
+        if not _log_initialised:
+            zenoh.init_log_from_env_or("error")
+            _log_initialised = True
+        self.settings = settings or ZenohSettings(**kwargs)
+        try:
+            self._session = zenoh.open(build_config(self.settings))
+        except zenoh.ZError as err:
+            raise TransportError(
+                f"could not open a Zenoh session ({str(err).splitlines()[0]}); "
+                "check the endpoints (is the router running, is the port free?)"
+            ) from None
+        self._publishers: dict[str, Any] = {}
+        self._handles: list[Handle] = []
+        self._lock = threading.Lock()
+        self._closed = False
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise TransportError("this Zenoh transport is closed; open a new one")
+
+    def publish(self, key: str, payload: bytes) -> None:
+        self._check_open()
+        publisher = self._publishers.get(key)
+        if publisher is None:
+            with self._lock:
+                publisher = self._publishers.get(key)
+                if publisher is None:
+                    publisher = self._session.declare_publisher(
+                        key,
+                        congestion_control=zenoh.CongestionControl.BLOCK,
+                        reliability=zenoh.Reliability.RELIABLE,
+                        express=True,
+                    )
+                    self._publishers[key] = publisher
+        publisher.put(payload)
+
+    def subscribe(self, keyexpr: str, callback: SampleCallback) -> Handle:
+        self._check_open()
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(str(sample.key_expr), sample.payload.to_bytes())
+
+        handle = _ZenohHandle(self._session.declare_subscriber(keyexpr, on_sample))
+        self._handles.append(handle)
+        return handle
+
+    def declare_token(self, key: str) -> Handle:
+        self._check_open()
+        handle = _ZenohHandle(self._session.liveliness().declare_token(key))
+        self._handles.append(handle)
+        return handle
+
+    def watch_tokens(self, keyexpr: str, callback: TokenCallback) -> Handle:
+        self._check_open()
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        sub = self._session.liveliness().declare_subscriber(keyexpr, on_sample, history=True)
+        handle = _ZenohHandle(sub)
+        self._handles.append(handle)
+        return handle
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for handle in reversed(self._handles):
+            handle.undeclare()
+        for publisher in self._publishers.values():
+            try:
+                publisher.undeclare()
+            except zenoh.ZError:
+                pass
+        self._handles.clear()
+        self._publishers.clear()
+        self._session.close()

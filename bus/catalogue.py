@@ -1,0 +1,236 @@
+"""The message catalogue: every topic, its plane, key, message type and checks.
+
+Keys are namespaced by robot name and plane::
+
+    polybot/<robot>/bus/...     robot bus (module <-> module, CAN-mappable)
+    polybot/<robot>/hw/...      hardware plane (module <-> physics server)
+    polybot/<robot>/sim/...     sim control (supervisor <-> physics server)
+    polybot/<robot>/truth/...   ground truth (physics server -> evaluation only)
+    polybot/<robot>/live/...    liveliness tokens
+
+Every robot-bus topic carries a :class:`CanLayout`: how its fields would pack
+into one classic CAN frame (29-bit identifier, 8 data bytes). The CAN backend
+packs by these layouts; tests check that each fits.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from enum import Enum
+
+from google.protobuf.message import DecodeError, Message
+
+from bus.errors import MalformedMessage
+from bus.proto import polybot_pb2 as pb
+from bus.transport import keyexpr_matches
+
+SCHEMA_VERSION = 1
+"""Bumped whenever a message changes incompatibly; receivers drop other versions."""
+
+ROBOT_NAME = re.compile(r"^[a-z][a-z0-9_-]{0,31}$")
+ROOT = "polybot"
+
+
+class Plane(str, Enum):
+    BUS = "bus"
+    HW = "hw"
+    SIM = "sim"
+    TRUTH = "truth"
+
+
+@dataclass(frozen=True)
+class CanField:
+    """One field packed into a CAN frame: ``bits`` wide, ``lsb`` units per count."""
+
+    name: str
+    bits: int
+    lsb: float = 1.0
+    signed: bool = False
+
+
+@dataclass(frozen=True)
+class CanLayout:
+    """How a robot-bus message maps onto one classic CAN frame.
+
+    ``id_fields`` travel in the 29-bit extended identifier (8-bit topic code,
+    8-bit source, 8-bit destination or 0 for broadcast); ``data`` fields pack
+    little-endian into at most 64 bits. The header's ``stamp_ns`` is not sent:
+    a CAN receiver stamps frames on arrival.
+    """
+
+    code: int
+    id_fields: tuple[str, ...]
+    data: tuple[CanField, ...]
+
+    @property
+    def data_bits(self) -> int:
+        return sum(f.bits for f in self.data)
+
+
+Validator = Callable[[Message], str | None]
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One kind of message under one key pattern."""
+
+    name: str
+    plane: Plane
+    path: str  # below polybot/<robot>/<plane>/, with {module} placeholders
+    message: type[Message]
+    validate: Validator | None = None
+    can: CanLayout | None = None
+
+    def key(self, robot: str, **ids: int | str) -> str:
+        """The concrete key, e.g. ``polybot/grow/bus/joint_state/3``."""
+        return f"{ROOT}/{robot}/{self.plane.value}/{self.path.format(**ids)}"
+
+    def keyexpr(self, robot: str = "*") -> str:
+        """A key expression matching this topic for every module of ``robot``."""
+        return f"{ROOT}/{robot}/{self.plane.value}/{re.sub(r'{[a-z_]+}', '*', self.path)}"
+
+    @property
+    def schema_name(self) -> str:
+        return self.message.DESCRIPTOR.full_name
+
+
+# ------------------------------------------------------------------ checks
+def _finite(*names: str) -> Validator:
+    def check(msg: Message) -> str | None:
+        for name in names:
+            value = getattr(msg, name)
+            if not math.isfinite(value):
+                return f"{name} is {value}"
+        return None
+
+    return check
+
+
+def _all(*checks: Validator) -> Validator:
+    def check(msg: Message) -> str | None:
+        for c in checks:
+            problem = c(msg)
+            if problem:
+                return problem
+        return None
+
+    return check
+
+
+def _angle_within_turn(msg: Message) -> str | None:
+    if abs(msg.angle_rad) > math.pi:
+        return f"angle_rad {msg.angle_rad:.3f} is outside [-pi, pi]"
+    if msg.max_speed_rad_s < 0:
+        return f"max_speed_rad_s {msg.max_speed_rad_s} is negative"
+    return None
+
+
+def _torque_non_negative(msg: Message) -> str | None:
+    return None if msg.torque_limit_nm >= 0 else f"torque_limit_nm {msg.torque_limit_nm} is negative"
+
+
+def _truth_finite(msg: Message) -> str | None:
+    for p in msg.plates:
+        if not all(math.isfinite(v) for v in (p.px, p.py, p.pz, p.qw, p.qx, p.qy, p.qz)):
+            return f"plate {p.module_id}/{p.face} pose is not finite"
+    return None
+
+
+# --------------------------------------------------------------- catalogue
+JOINT_STATE = Topic(
+    "joint_state", Plane.BUS, "joint_state/{module}", pb.JointState,
+    _finite("angle_rad", "velocity_rad_s", "target_rad"),
+    CanLayout(0x10, ("src",), (
+        CanField("angle_rad", 16, 1e-4, True),       # +-3.27 rad at 0.1 mrad
+        CanField("velocity_rad_s", 16, 1e-3, True),  # +-32 rad/s
+        CanField("target_rad", 16, 1e-4, True),
+        CanField("flags", 8),
+        CanField("seq", 8),
+    )),
+)
+JOINT_COMMAND = Topic(
+    "joint_cmd", Plane.BUS, "joint_cmd/{module}", pb.JointCommand,
+    _all(_finite("angle_rad", "max_speed_rad_s"), _angle_within_turn),
+    CanLayout(0x20, ("src", "target_module"), (
+        CanField("epoch", 16),
+        CanField("angle_rad", 16, 1e-4, True),
+        CanField("max_speed_rad_s", 16, 1e-3),
+        CanField("seq", 16),
+    )),
+)
+MISSION = Topic(
+    "mission", Plane.BUS, "mission", pb.MissionStatus, None,
+    CanLayout(0x08, ("src",), (
+        CanField("epoch", 16),
+        CanField("state", 8),
+        CanField("detail", 16),
+        CanField("seq", 16),
+    )),
+)
+SENSE = Topic("sense", Plane.HW, "{module}/sense", pb.Sense)
+DRIVE = Topic(
+    "drive", Plane.HW, "{module}/drive", pb.Drive,
+    _all(_finite("setpoint_rad", "torque_limit_nm"), _torque_non_negative),
+)
+SIM_STATUS = Topic("sim_status", Plane.SIM, "status", pb.SimStatus)
+SIM_CONTROL = Topic("sim_control", Plane.SIM, "control", pb.SimControl)
+TRUTH = Topic("truth", Plane.TRUTH, "state", pb.Truth, _truth_finite)
+
+TOPICS: tuple[Topic, ...] = (
+    JOINT_STATE, JOINT_COMMAND, MISSION, SENSE, DRIVE, SIM_STATUS, SIM_CONTROL, TRUTH,
+)
+
+
+def robot_prefix(robot: str) -> str:
+    return f"{ROOT}/{robot}"
+
+
+def liveliness_key(robot: str, role: str, ident: int | str) -> str:
+    """Token key of one participant, e.g. ``polybot/grow/live/module/3``."""
+    return f"{ROOT}/{robot}/live/{role}/{ident}"
+
+
+def topic_of_key(key: str, topics: Iterable[Topic] = TOPICS) -> Topic | None:
+    """The topic a concrete key belongs to, or None for a key outside the catalogue."""
+    for topic in topics:
+        if keyexpr_matches(topic.keyexpr(), key):
+            return topic
+    return None
+
+
+def module_of_key(key: str) -> int | None:
+    """The module id inside a per-module key, or None."""
+    for chunk in key.split("/")[3:]:
+        if chunk.isdigit():
+            return int(chunk)
+    return None
+
+
+def decode(topic: Topic, payload: bytes) -> Message:
+    """Parse and check a payload; raise :class:`MalformedMessage` with the reason."""
+    msg = topic.message()
+    try:
+        msg.ParseFromString(payload)
+    except (DecodeError, RuntimeError, ValueError) as err:
+        raise MalformedMessage(topic.name, f"undecodable bytes ({err})") from None
+    if msg.header.schema != SCHEMA_VERSION:
+        raise MalformedMessage(
+            topic.name, f"schema version {msg.header.schema}, expected {SCHEMA_VERSION}"
+        )
+    if topic.validate is not None:
+        problem = topic.validate(msg)
+        if problem:
+            raise MalformedMessage(topic.name, problem)
+    return msg
+
+
+def file_descriptor_set() -> bytes:
+    """The serialized FileDescriptorSet of the catalogue, for embedding in logs."""
+    from google.protobuf import descriptor_pb2
+
+    fds = descriptor_pb2.FileDescriptorSet()
+    pb.DESCRIPTOR.CopyToProto(fds.file.add())
+    return fds.SerializeToString()

@@ -1,0 +1,127 @@
+"""One transport ABC; backends registered by name and imported lazily.
+
+Modelled on python-can's ``BusABC``: a backend lives in its own module under
+``bus/backends/`` and is only imported when somebody opens it, so a machine
+without Zenoh can still run the ``local`` backend.
+
+Semantics every backend keeps (tests/test_transport.py runs one test class
+against each):
+
+* ``publish`` is reliable and, per publisher, in order; it never drops
+  (congestion blocks instead).
+* a subscription sees every later publication whose key matches its key
+  expression (``*`` is one chunk, ``**`` zero or more), including the
+  subscriber's own publications.
+* callbacks may run on a transport thread; they must be quick and may publish.
+* a liveliness token is visible to watchers until it is undeclared or its
+  owner's transport closes; a watcher first hears of the tokens alive when it
+  starts.
+"""
+
+from __future__ import annotations
+
+import importlib
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from typing import Any, ClassVar
+
+from bus.errors import TransportError
+
+SampleCallback = Callable[[str, bytes], None]
+"""Called with (key, payload) for each matching publication."""
+
+TokenCallback = Callable[[str, bool], None]
+"""Called with (token key, alive) when a token appears or goes."""
+
+
+class Handle(ABC):
+    """Something a transport declared (a subscription, a token); undeclare to end it."""
+
+    @abstractmethod
+    def undeclare(self) -> None:
+        """End the declaration; calling it twice is harmless."""
+
+
+class Transport(ABC):
+    """A publish/subscribe transport with liveliness tokens."""
+
+    backend: ClassVar[str] = ""
+
+    @abstractmethod
+    def publish(self, key: str, payload: bytes) -> None:
+        """Send ``payload`` under ``key`` (a concrete key, no wildcards)."""
+
+    @abstractmethod
+    def subscribe(self, keyexpr: str, callback: SampleCallback) -> Handle:
+        """Call ``callback(key, payload)`` for every publication matching ``keyexpr``."""
+
+    @abstractmethod
+    def declare_token(self, key: str) -> Handle:
+        """Announce that this participant is alive under ``key``."""
+
+    @abstractmethod
+    def watch_tokens(self, keyexpr: str, callback: TokenCallback) -> Handle:
+        """Report tokens matching ``keyexpr`` as they appear (True) and go (False)."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Undeclare everything and release the transport. Idempotent."""
+
+    def __enter__(self) -> Transport:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+_BACKENDS: dict[str, str] = {
+    "local": "bus.backends.local:LocalTransport",
+    "zenoh": "bus.backends.zenoh:ZenohTransport",
+}
+
+
+def registered_backends() -> list[str]:
+    """Names that :func:`open_transport` accepts."""
+    return sorted(_BACKENDS)
+
+
+def register_backend(name: str, target: str) -> None:
+    """Register a backend as ``"package.module:ClassName"``, imported on first use."""
+    _BACKENDS[name] = target
+
+
+def open_transport(name: str, **options: Any) -> Transport:
+    """Open the backend registered as ``name`` with backend-specific ``options``."""
+    try:
+        target = _BACKENDS[name]
+    except KeyError:
+        choices = ", ".join(registered_backends())
+        raise TransportError(f"unknown transport {name!r}; choose one of: {choices}") from None
+    module_name, _, class_name = target.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as err:
+        raise TransportError(
+            f"transport {name!r} needs a package that is not installed ({err.name}); "
+            f"run `make demo` or `pip install -e .` to install it"
+        ) from err
+    cls = getattr(module, class_name)
+    return cls(**options)
+
+
+def keyexpr_matches(keyexpr: str, key: str) -> bool:
+    """Zenoh key-expression matching: ``*`` is one chunk, ``**`` zero or more."""
+    return _match(keyexpr.split("/"), key.split("/"))
+
+
+def _match(pattern: list[str], chunks: list[str]) -> bool:
+    if not pattern:
+        return not chunks
+    head, rest = pattern[0], pattern[1:]
+    if head == "**":
+        return any(_match(rest, chunks[i:]) for i in range(len(chunks) + 1))
+    if not chunks:
+        return False
+    if head == "*" or head == chunks[0]:
+        return _match(rest, chunks[1:])
+    return False

@@ -1,0 +1,66 @@
+"""Tasks the coordinator can run, chosen by the scenario's ``[task] kind``."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from google.protobuf.message import Message
+
+from bus.catalogue import JOINT_COMMAND, JOINT_STATE, MISSION, Topic
+from bus.proto import polybot_pb2 as pb
+from modules.robot_bus import RobotBusPort
+
+STATUS_PERIOD_S = 1.0
+SETTLE_TICKS = 5         # consecutive ticks every joint must stay at target
+STALL_S = 10.0           # no joint came closer for this long: the task failed
+
+
+class ScriptedMotion:
+    """Command every listed joint to its target; succeed when all have settled there."""
+
+    def __init__(self, task: dict[str, Any], epoch: int, port: RobotBusPort) -> None:
+        self.targets = {int(k): math.radians(v) for k, v in task.get("targets_deg", {}).items()}
+        self.tolerance = math.radians(task.get("tolerance_deg", 1.0)) / 2
+        self.speed = math.radians(task.get("max_speed_deg_s", 45.0))
+        self.epoch, self.port = epoch, port
+        self.state = pb.MISSION_RUNNING
+        self.sent = False
+        self.angles: dict[int, float] = {}
+        self.settled_ticks = 0
+        self.best_error = math.inf
+        self.best_time = 0.0
+        self.last_status = -math.inf
+
+    def _publish(self, now: float, detail: int) -> None:
+        self.port.send(MISSION, pb.MissionStatus(epoch=self.epoch, state=self.state, detail=detail))
+        self.last_status = now
+
+    def tick(self, now: float, messages: list[tuple[Topic, Message]]) -> None:
+        if self.state != pb.MISSION_RUNNING:
+            return
+        for topic, msg in messages:
+            if topic is JOINT_STATE:
+                self.angles[msg.header.src] = msg.angle_rad
+        if not self.sent:
+            for module, angle in sorted(self.targets.items()):
+                self.port.send(JOINT_COMMAND, pb.JointCommand(
+                    target_module=module, epoch=self.epoch, angle_rad=angle,
+                    max_speed_rad_s=self.speed), module=module)
+            self.sent, self.best_time = True, now
+        errors = [abs(self.angles[m] - a) if m in self.angles else math.inf
+                  for m, a in self.targets.items()]
+        at_target = sum(e <= self.tolerance for e in errors)
+        worst = max(errors, default=0.0)
+        if worst < self.best_error - 1e-4:
+            self.best_error, self.best_time = worst, now
+        self.settled_ticks = self.settled_ticks + 1 if at_target == len(errors) else 0
+        if self.settled_ticks >= SETTLE_TICKS:
+            self.state = pb.MISSION_SUCCEEDED
+        elif now - self.best_time > STALL_S:
+            self.state = pb.MISSION_FAILED
+        if self.state != pb.MISSION_RUNNING or now - self.last_status >= STATUS_PERIOD_S:
+            self._publish(now, at_target)
+
+
+TASKS = {"scripted_motion": ScriptedMotion}

@@ -1,0 +1,1 @@
+"""The ``polybot`` command line, the launchers and the supervisor."""

@@ -1,0 +1,66 @@
+"""What every child process of a run shares: Zenoh arguments, signals, parent watch."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import threading
+
+from bus.node import Node
+from bus.transport import Transport, open_transport
+from bus.zenoh_config import MODES, ZenohSettings
+
+PARENT_POLL_S = 0.5
+
+
+def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("--zenoh-mode", choices=MODES, default="client")
+    g.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT")
+    g.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT")
+    g.add_argument("--zenoh-config", default=None, metavar="FILE")
+
+
+def settings_from_args(args: argparse.Namespace) -> ZenohSettings:
+    return ZenohSettings(mode=args.zenoh_mode, connect=tuple(args.zenoh_connect),
+                         listen=tuple(args.zenoh_listen), config_file=args.zenoh_config)
+
+
+def open_child_transport(args: argparse.Namespace) -> Transport:
+    return open_transport("zenoh", settings=settings_from_args(args))
+
+
+def exit_on_signals() -> threading.Event:
+    """SIGTERM and SIGINT set the returned event, so the process can close its session."""
+    stop = threading.Event()
+
+    def handler(signum: int, frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)
+    return stop
+
+
+def watch_parent(node: Node, supervisor_keyexpr: str) -> threading.Event:
+    """An event set when the supervisor's token goes or the parent process dies.
+
+    Either means nobody will stop this child any more, so it must stop itself.
+    """
+    gone = threading.Event()
+    parent = os.getppid()
+
+    def on_token(key: str, alive: bool) -> None:
+        if not alive:
+            gone.set()
+
+    node.transport.watch_tokens(supervisor_keyexpr, on_token)
+
+    def poll() -> None:
+        while not gone.wait(PARENT_POLL_S):
+            if os.getppid() != parent:
+                gone.set()
+
+    threading.Thread(target=poll, name="parent-watch", daemon=True).start()
+    return gone

@@ -1,0 +1,113 @@
+"""The ``polybot`` command line.
+
+Exit status: 0 the mission succeeded, 1 it failed (the summary says where),
+2 bad input (one line on stderr naming what is wrong and the fix).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+from bus.errors import PolybotError
+from deploy.progress import Progress
+
+TRANSPORTS = ("local", "zenoh")
+MODES = ("lockstep", "realtime")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, status 2, like every bad input
+        self.exit(2, f"{self.prog}: error: {message}; see `{self.prog} --help`\n")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="polybot", description="Distributed emulator of PolyBot-style chain "
+                "self-reconfigurable robots.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    run = sub.add_parser("run", help="run a scenario; writes DIR/summary.json and DIR/log.mcap")
+    run.add_argument("scenario", help="scenario file (TOML), e.g. scenarios/g2_grow_arm.toml")
+    run.add_argument("--transport", choices=TRANSPORTS, default="zenoh",
+                     help="zenoh: one OS process per part; local: everything in this process")
+    run.add_argument("--mode", choices=MODES, default="lockstep",
+                     help="lockstep: reproducible, as fast as possible; realtime: wall-clock paced")
+    run.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    run.add_argument("--out", type=Path, default=None,
+                     help="run folder (default: runs/<scenario>-<time>)")
+    run.add_argument("--quiet", action="store_true", help="no live progress")
+
+    insp = sub.add_parser("inspect", help="list a log's channels, message counts and time span")
+    insp.add_argument("log", type=Path, help="a log.mcap, or a run folder holding one")
+    return p
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from physics.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario).with_seed(args.seed)
+    if args.seed is not None and args.seed < 0:
+        raise PolybotError(f"--seed {args.seed}: seeds are >= 0; pass a non-negative seed")
+    out = args.out or Path("runs") / f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    progress = Progress(enabled=not args.quiet)
+    progress.say(f"polybot: {scenario.name} ({scenario.generation.name}, "
+                 f"{len(scenario.module_ids)} modules) over {args.transport}, {args.mode}, "
+                 f"seed {scenario.seed}")
+    if args.transport == "local":
+        from deploy.local_run import run_local
+
+        result = run_local(scenario, args.mode, out, progress)
+    else:
+        from deploy.launcher import run_zenoh
+
+        result = run_zenoh(scenario, args.mode, out, progress, scenario_path=args.scenario)
+    _print_result(result.summary)
+    print(f"run folder: {out}  (summary.json, log.mcap, logs/)")
+    return result.exit_status
+
+
+def _print_result(s: dict) -> None:
+    print(f"{'module':>6}  {'commanded':>9}  {'reached':>8}  {'error':>6}")
+    for j in s["joints"]:
+        print(f"{j['module_id']:>6}  {j['commanded_deg']:>8.2f}°  {j['final_deg']:>7.2f}°  "
+              f"{j['error_deg']:>5.2f}°")
+    verdict = "SUCCESS" if s["success"] else f"FAILED: {s['failure']}"
+    print(f"{verdict} | sim {s['sim_time_s']:.2f} s in {s['wall_time_s']:.2f} s wall "
+          f"({s['real_time_factor']:.1f}x real time), mission {s['mission']['state']}")
+
+
+def _cmd_inspect(args: argparse.Namespace) -> int:
+    from bus.recorder import inspect_log
+
+    path = args.log / "log.mcap" if args.log.is_dir() else args.log
+    info = inspect_log(path)
+    print(f"{info.path}: {info.message_count} messages on {len(info.channels)} channels, "
+          f"sim time {info.start_ns / 1e9:.3f} s to {info.end_ns / 1e9:.3f} s"
+          + ("" if info.complete else " (no summary: a torn log, counts recovered by scanning)"))
+    width = max((len(c.topic) for c in info.channels), default=5)
+    print(f"{'channel':<{width}}  {'schema':<24}  {'messages':>8}")
+    for c in info.channels:
+        print(f"{c.topic:<{width}}  {c.schema:<24}  {c.count:>8}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
+    try:
+        if args.command == "run":
+            return _cmd_run(args)
+        return _cmd_inspect(args)
+    except PolybotError as err:
+        print(f"polybot: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("polybot: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

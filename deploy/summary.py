@@ -1,0 +1,77 @@
+"""``summary.json``: the contract with evaluation (brief, section 8)."""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from coordinator.election import elect
+from deploy.supervisor import Evaluation, Supervisor
+from physics.scenario import Scenario
+
+SUMMARY_VERSION = 1
+
+
+@dataclass
+class ProcessInfo:
+    role: str
+    module_id: int | None
+    pid: int
+    exit_status: int | None = None
+
+
+@dataclass
+class RunResult:
+    out_dir: Path
+    summary: dict[str, Any]
+    evaluation: Evaluation
+    processes: list[ProcessInfo] = field(default_factory=list)
+
+    @property
+    def exit_status(self) -> int:
+        return 0 if self.evaluation.success else 1
+
+
+def build_summary(scenario: Scenario, transport: str, mode: str, wall_time_s: float,
+                  supervisor: Supervisor, evaluation: Evaluation,
+                  processes: list[ProcessInfo]) -> dict[str, Any]:
+    fields = supervisor.summary_fields()
+    sim = fields.pop("sim_time_s")
+    election = elect(scenario.module_ids)
+    return {
+        "summary_version": SUMMARY_VERSION,
+        "scenario": scenario.name,
+        "scenario_path": os.path.relpath(scenario.path),
+        "robot": scenario.robot,
+        "generation": scenario.generation.name,
+        "transport": transport,
+        "mode": mode,
+        "seed": scenario.seed,
+        "sim_time_s": sim,
+        "wall_time_s": wall_time_s,
+        "real_time_factor": sim / wall_time_s if wall_time_s > 0 else 0.0,
+        "success": evaluation.success,
+        "failure": evaluation.failure,
+        "processes": [{"role": p.role, "module_id": p.module_id, "pid": p.pid,
+                       "exit_status": p.exit_status} for p in processes],
+        "coordinator": {"module_id": election.leader, "epoch": election.epoch, "elections": 1},
+        # Docking phases and discovered topology arrive with the coordinator's
+        # docking state machine and topology discovery; until then, none ran.
+        "phases": [],
+        "topology": None,
+        "joints": [{"module_id": j.module_id, "commanded_deg": round(j.commanded_deg, 4),
+                    "final_deg": round(j.final_deg, 4), "error_deg": round(j.error_deg, 4)}
+                   for j in evaluation.joints],
+        **fields,
+    }
+
+
+def write_summary(out_dir: Path, summary: dict[str, Any]) -> Path:
+    path = out_dir / "summary.json"
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(summary, indent=2) + "\n")
+    tmp.replace(path)
+    return path

@@ -1,0 +1,140 @@
+"""The supervisor: watches a run, ends it when the mission ends, evaluates it.
+
+It is the operator's seat, not part of the robot: it reads the mission status
+from the robot bus and the sim status, asks the physics server to stop, and
+judges the result against ground truth (evaluation may read truth; modules
+and the coordinator may not).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass, field
+from typing import Any
+
+from bus.catalogue import MISSION, SIM_CONTROL, SIM_STATUS, TRUTH, liveliness_key
+from bus.node import Node
+from bus.proto import polybot_pb2 as pb
+from deploy.progress import Progress
+from physics.scenario import Scenario
+
+MISSION_NAMES = {pb.MISSION_UNKNOWN: "unknown", pb.MISSION_RUNNING: "running",
+                 pb.MISSION_SUCCEEDED: "succeeded", pb.MISSION_FAILED: "failed"}
+
+
+@dataclass
+class JointResult:
+    module_id: int
+    commanded_deg: float
+    final_deg: float
+
+    @property
+    def error_deg(self) -> float:
+        return abs(self.final_deg - self.commanded_deg)
+
+
+@dataclass
+class Evaluation:
+    success: bool
+    failure: str
+    joints: list[JointResult] = field(default_factory=list)
+
+
+class Supervisor:
+    def __init__(self, node: Node, scenario: Scenario, progress: Progress | None = None) -> None:
+        self.node, self.scenario = node, scenario
+        self.progress = progress or Progress(enabled=False)
+        self.mission: pb.MissionStatus | None = None
+        self.status: pb.SimStatus | None = None
+        self.first_truth: pb.Truth | None = None
+        self.last_truth: pb.Truth | None = None
+        self.stop_requested = False
+        self.finished = threading.Event()
+        self._lock = threading.Lock()
+        node.subscribe(MISSION, self._on_mission)
+        node.subscribe(SIM_STATUS, self._on_status)
+        node.subscribe(TRUTH, self._on_truth)
+        self.token = node.token(liveliness_key(scenario.robot, "supervisor", 0))
+
+    def _on_mission(self, msg: pb.MissionStatus, key: str) -> None:
+        with self._lock:
+            self.mission = msg
+            terminal = msg.state in (pb.MISSION_SUCCEEDED, pb.MISSION_FAILED)
+            send = terminal and not self.stop_requested
+            if send:
+                self.stop_requested = True
+        if send:
+            settle_ns = int(self.scenario.time.settle_s * 1e9)
+            self.node.stamp_ns = msg.header.stamp_ns
+            self.node.publish(SIM_CONTROL, pb.SimControl(
+                command=pb.SIM_STOP, stop_at_ns=msg.header.stamp_ns + settle_ns,
+                reason=f"mission {MISSION_NAMES[msg.state]}"))
+
+    def _on_status(self, msg: pb.SimStatus, key: str) -> None:
+        self.status = msg
+        total = len(self.scenario.module_ids)
+        if msg.state == pb.SIM_WAITING:
+            doing = "waiting for modules to come alive"
+        elif self.mission is None:
+            doing = "starting"
+        else:
+            doing = (f"mission {MISSION_NAMES[self.mission.state]} "
+                     f"({self.mission.detail} joints at target)")
+        self.progress.update(msg.sim_time_s, msg.real_time_factor, msg.live_modules, total,
+                             doing, force=msg.state == pb.SIM_FINISHED)
+        if msg.state == pb.SIM_FINISHED:
+            self.finished.set()
+
+    def _on_truth(self, msg: pb.Truth, key: str) -> None:
+        if self.first_truth is None:
+            self.first_truth = msg
+        self.last_truth = msg
+
+    def request_stop(self, reason: str) -> None:
+        """Stop now (Ctrl-C, a dead child): the physics server ends at its next tick."""
+        self.stop_requested = True
+        self.node.publish(SIM_CONTROL, pb.SimControl(command=pb.SIM_STOP, stop_at_ns=0,
+                                                     reason=reason))
+
+    # -- evaluation ---------------------------------------------------------
+    def evaluate(self, aborted: str = "") -> Evaluation:
+        """Judge the run: the mission's own verdict, checked against ground truth."""
+        task = self.scenario.task
+        initial = {s.module_id: s.joint_deg for c in self.scenario.chains for s in c.segments}
+        joints = []
+        if self.last_truth is not None:
+            for jt in self.last_truth.joints:
+                commanded = task.targets_deg.get(jt.module_id, initial.get(jt.module_id, 0.0))
+                joints.append(JointResult(jt.module_id, commanded, math.degrees(jt.angle_rad)))
+        if aborted:
+            return Evaluation(False, aborted, joints)
+        if self.last_truth is None:
+            return Evaluation(False, "no ground truth was received", joints)
+        state = self.mission.state if self.mission else pb.MISSION_UNKNOWN
+        if state != pb.MISSION_SUCCEEDED:
+            why = ("the coordinator never reported" if self.mission is None
+                   else f"the coordinator reported the mission {MISSION_NAMES[state]}")
+            if self.status is not None and self.status.detail == "max_duration_s reached":
+                why += f" before max_duration_s ({self.scenario.time.max_duration_s:g} s)"
+            return Evaluation(False, why, joints)
+        bad = [j for j in joints if j.error_deg > task.tolerance_deg]
+        if bad:
+            worst = max(bad, key=lambda j: j.error_deg)
+            return Evaluation(False, f"module {worst.module_id} ended {worst.error_deg:.2f} deg "
+                              f"from its commanded angle (tolerance {task.tolerance_deg:g})", joints)
+        return Evaluation(True, "", joints)
+
+    def summary_fields(self) -> dict[str, Any]:
+        status = self.status
+        mission = self.mission
+        return {
+            "sim_time_s": status.sim_time_s if status else 0.0,
+            "sim_wall_time_s": status.wall_time_s if status else 0.0,
+            "stop_reason": status.detail if status else "",
+            "stop_late": bool(status.stop_late) if status else False,
+            "mission": {"state": MISSION_NAMES[mission.state] if mission else "unknown",
+                        "epoch": mission.epoch if mission else 0,
+                        "stamp_s": mission.header.stamp_ns / 1e9 if mission else None,
+                        "coordinator": mission.header.src if mission else None},
+        }

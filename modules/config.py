@@ -1,0 +1,58 @@
+"""What a module is flashed with, and what its emulated hardware is like.
+
+The launcher writes one :class:`ModuleConfig` per module (JSON, in the run
+folder's ``flash/``), as a user would flash a board. Firmware sees only
+:class:`FirmwareConfig`; :class:`HardwareConfig` describes the emulated
+part (its clock's offset and drift) and is never shown to firmware.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+
+@dataclass(frozen=True)
+class FirmwareConfig:
+    robot: str
+    module_id: int
+    generation: str
+    encoder_counts_per_rev: int
+    joint_limit_rad: float
+    torque_limit_nm: float
+    default_speed_rad_s: float
+    settle_band_rad: float
+    robot_module_ids: tuple[int, ...]
+    lockstep: bool = True
+    task: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class HardwareConfig:
+    clock_offset_s: float = 0.0
+    clock_drift_ppm: float = 0.0
+
+
+@dataclass(frozen=True)
+class ModuleConfig:
+    firmware: FirmwareConfig
+    hardware: HardwareConfig
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), indent=2, sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> ModuleConfig:
+        raw = json.loads(text)
+        fw = dict(raw["firmware"])
+        fw["robot_module_ids"] = tuple(fw["robot_module_ids"])
+        return cls(FirmwareConfig(**fw), HardwareConfig(**raw["hardware"]))
+
+    def write(self, path: Path) -> None:
+        path.write_text(self.to_json())
+
+    @classmethod
+    def read(cls, path: Path) -> ModuleConfig:
+        return cls.from_json(path.read_text())

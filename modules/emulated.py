@@ -1,0 +1,67 @@
+"""The hardware interface implemented over the hardware plane.
+
+Each control tick the physics server's :data:`~bus.catalogue.SENSE` message
+fills the wires (encoder counts, the sim clock that drives the local
+oscillator); :meth:`EmulatedSegment.flush` sends the motor drive back.
+"""
+
+from __future__ import annotations
+
+from bus.catalogue import DRIVE
+from bus.node import Node
+from bus.proto import polybot_pb2 as pb
+from modules.config import HardwareConfig
+from modules.hardware import Clock, Joint, SegmentHardware
+
+
+class EmulatedClock(Clock):
+    """local = offset + (1 + drift) * sim time."""
+
+    def __init__(self, config: HardwareConfig) -> None:
+        self.offset_s = config.clock_offset_s
+        self.rate = 1.0 + config.clock_drift_ppm * 1e-6
+        self.sim_s = 0.0
+
+    def now(self) -> float:
+        return self.offset_s + self.rate * self.sim_s
+
+
+class EmulatedJoint(Joint):
+    def __init__(self, counts_per_rev: int) -> None:
+        self._cpr = counts_per_rev
+        self.counts = 0
+        self.setpoint_rad = 0.0
+        self.torque_limit_nm = 0.0
+        self.driven = False
+
+    @property
+    def counts_per_rev(self) -> int:
+        return self._cpr
+
+    def read_encoder(self) -> int:
+        return self.counts
+
+    def drive(self, setpoint_rad: float, torque_limit_nm: float) -> None:
+        self.setpoint_rad, self.torque_limit_nm, self.driven = setpoint_rad, torque_limit_nm, True
+
+
+class EmulatedSegment(SegmentHardware):
+    def __init__(self, node: Node, module_id: int, counts_per_rev: int,
+                 config: HardwareConfig) -> None:
+        self.node, self.module_id = node, module_id
+        self.joint = EmulatedJoint(counts_per_rev)
+        self.clock = EmulatedClock(config)
+        self.tick = 0
+
+    def load(self, sense: pb.Sense) -> None:
+        """Latch this tick's wires."""
+        self.tick = sense.tick
+        self.clock.sim_s = sense.header.stamp_ns / 1e9
+        self.joint.counts = sense.encoder_counts
+
+    def flush(self) -> None:
+        """Send the motor drive for this tick (last, after the module's bus traffic)."""
+        j = self.joint
+        self.node.publish(DRIVE, pb.Drive(tick=self.tick, setpoint_rad=j.setpoint_rad,
+                                          torque_limit_nm=j.torque_limit_nm),
+                          module=self.module_id)

@@ -1,0 +1,91 @@
+"""The firmware of one segment: joint control and robot-bus I/O.
+
+Once per control tick: read the encoder, act on the robot-bus messages
+received since the last tick, move the servo setpoint towards the commanded
+angle at a bounded speed (with a slow integral trim that removes steady
+error under load), drive the motor and report the joint state.
+"""
+
+from __future__ import annotations
+
+import math
+
+from google.protobuf.message import Message
+
+from bus.catalogue import JOINT_COMMAND, JOINT_STATE, Topic
+from bus.proto import polybot_pb2 as pb
+from modules.config import FirmwareConfig
+from modules.hardware import SegmentHardware
+from modules.robot_bus import RobotBusPort
+
+TRIM_GAIN = 2.0        # 1/s: integral trim on the encoder error
+TRIM_LIMIT = 0.1       # rad: the trim never exceeds this
+
+
+class SegmentFirmware:
+    def __init__(self, config: FirmwareConfig, hw: SegmentHardware, port: RobotBusPort) -> None:
+        self.config, self.hw, self.port = config, hw, port
+        self.counts_per_rad = hw.joint.counts_per_rev / (2 * math.pi)
+        self.epoch = 0                      # newest coordinator term seen
+        self.target: float | None = None    # commanded angle, None until the first tick
+        self.speed = config.default_speed_rad_s
+        self.trajectory = 0.0               # setpoint before trim
+        self.trim = 0.0
+        self.last_angle: float | None = None
+        self.last_time = 0.0
+        self.rejected = False
+
+    @property
+    def angle(self) -> float:
+        return self.hw.joint.read_encoder() / self.counts_per_rad
+
+    def handle(self, topic: Topic, msg: Message) -> None:
+        if topic is not JOINT_COMMAND or msg.target_module != self.config.module_id:
+            return
+        limit = self.config.joint_limit_rad
+        if msg.epoch < self.epoch:
+            self.rejected = True
+            self.port.refuse(topic, f"stale epoch {msg.epoch} < {self.epoch}")
+            return
+        if abs(msg.angle_rad) > limit:
+            self.rejected = True
+            self.port.refuse(topic, f"out-of-range angle {math.degrees(msg.angle_rad):.1f} deg "
+                             f"(limit {math.degrees(limit):.1f})")
+            return
+        self.epoch = msg.epoch
+        self.target = msg.angle_rad
+        self.speed = msg.max_speed_rad_s or self.config.default_speed_rad_s
+        self.rejected = False
+
+    def tick(self, messages: list[tuple[Topic, Message]]) -> None:
+        now = self.hw.clock.now()
+        angle = self.angle
+        if self.last_angle is None:  # power-up: hold where the joint is
+            self.target = self.trajectory = angle if self.target is None else self.target
+            self.last_angle, self.last_time = angle, now
+        dt = max(now - self.last_time, 1e-6)
+        velocity = (angle - self.last_angle) / dt
+        for topic, msg in messages:
+            self.handle(topic, msg)
+
+        assert self.target is not None
+        step = self.speed * dt
+        self.trajectory += max(-step, min(step, self.target - self.trajectory))
+        if abs(self.trajectory - self.target) < 1e-9:
+            self.trim += TRIM_GAIN * (self.trajectory - angle) * dt
+            self.trim = max(-TRIM_LIMIT, min(TRIM_LIMIT, self.trim))
+        limit = self.config.joint_limit_rad
+        setpoint = max(-limit, min(limit, self.trajectory + self.trim))
+        self.hw.joint.drive(setpoint, self.config.torque_limit_nm)
+
+        flags = 0
+        if abs(angle - self.target) <= self.config.settle_band_rad:
+            flags |= pb.JOINT_AT_TARGET
+        if abs(velocity) > 0.01:
+            flags |= pb.JOINT_MOVING
+        if self.rejected:
+            flags |= pb.JOINT_REJECTED_COMMAND
+        self.port.send(JOINT_STATE, pb.JointState(
+            angle_rad=angle, velocity_rad_s=velocity, target_rad=self.target, flags=flags),
+            module=self.config.module_id)
+        self.last_angle, self.last_time = angle, now

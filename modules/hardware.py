@@ -1,0 +1,43 @@
+"""The hardware interface a segment's firmware is written against.
+
+It is deliberately small, like a board support package: the joint (encoder
+in, motor drive out) and the module's own clock. The emulator implements it
+over the hardware plane (:mod:`modules.emulated`); a real board would
+implement it over its drivers, and the firmware would not change.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+
+class Joint(ABC):
+    """The hinge: an incremental encoder and a position-servo motor drive."""
+
+    @property
+    @abstractmethod
+    def counts_per_rev(self) -> int:
+        """Encoder counts per output-shaft revolution."""
+
+    @abstractmethod
+    def read_encoder(self) -> int:
+        """Encoder counts since power-up (0 = the angle at power-up calibration)."""
+
+    @abstractmethod
+    def drive(self, setpoint_rad: float, torque_limit_nm: float) -> None:
+        """Command the motor drive board's servo for the coming tick."""
+
+
+class Clock(ABC):
+    """The module's own oscillator: its own offset and drift, never the sim clock."""
+
+    @abstractmethod
+    def now(self) -> float:
+        """Local time in seconds."""
+
+
+class SegmentHardware(ABC):
+    """Everything one segment's firmware may touch."""
+
+    joint: Joint
+    clock: Clock

@@ -1,0 +1,47 @@
+"""A module's port on the robot bus: send now, receive once per tick.
+
+Like a CAN controller's receive FIFO read at the top of each control cycle,
+received messages wait in the port until the firmware's next tick. In
+lockstep a tick only takes messages stamped before it, sorted by (stamp,
+sender, sequence), so what the firmware sees does not depend on when the
+operating system happened to deliver them.
+"""
+
+from __future__ import annotations
+
+from google.protobuf.message import Message
+
+from bus.catalogue import Topic
+from bus.node import Node
+
+
+class RobotBusPort:
+    def __init__(self, node: Node, lockstep: bool) -> None:
+        self.node = node
+        self.lockstep = lockstep
+        self._pending: list[tuple[int, int, int, Topic, Message]] = []
+
+    def listen(self, topic: Topic, keyexpr: str | None = None) -> None:
+        """Start receiving ``topic`` (narrowed to ``keyexpr``) into this port."""
+        self.node.subscribe(topic, lambda msg, key: self._deliver(topic, msg), keyexpr)
+
+    def _deliver(self, topic: Topic, msg: Message) -> None:
+        h = msg.header
+        self._pending.append((h.stamp_ns, h.src, h.seq, topic, msg))
+
+    def receive(self, now_ns: int) -> list[tuple[Topic, Message]]:
+        """Messages for this tick, in a deterministic order."""
+        if self.lockstep:
+            ready = [p for p in self._pending if p[0] < now_ns]
+            self._pending = [p for p in self._pending if p[0] >= now_ns]
+        else:
+            ready, self._pending = self._pending, []
+        ready.sort(key=lambda p: (p[0], p[1], p[3].name, p[2]))
+        return [(p[3], p[4]) for p in ready]
+
+    def send(self, topic: Topic, msg: Message, **ids: int | str) -> None:
+        self.node.publish(topic, msg, **ids)
+
+    def refuse(self, topic: Topic, reason: str) -> None:
+        """Count a well-formed message the firmware will not act on."""
+        self.node.drop(topic.name, reason)

@@ -1,0 +1,53 @@
+"""One module, wired to a node: the same object runs in a process or in-process."""
+
+from __future__ import annotations
+
+import logging
+
+from bus.catalogue import JOINT_COMMAND, SENSE, SIM_STATUS, liveliness_key
+from bus.node import Node
+from bus.proto import polybot_pb2 as pb
+from coordinator.election import elect
+from coordinator.role import CoordinatorRole
+from modules.config import ModuleConfig
+from modules.emulated import EmulatedSegment
+from modules.firmware import SegmentFirmware
+from modules.robot_bus import RobotBusPort
+
+log = logging.getLogger("polybot.module")
+
+
+class ModuleRuntime:
+    """A segment: emulated hardware, firmware and, if elected, the coordinator role."""
+
+    def __init__(self, node: Node, config: ModuleConfig) -> None:
+        fw = config.firmware
+        self.node, self.config = node, config
+        self.module_id = fw.module_id
+        self.hw = EmulatedSegment(node, fw.module_id, fw.encoder_counts_per_rev, config.hardware)
+        self.port = RobotBusPort(node, fw.lockstep)
+        self.firmware = SegmentFirmware(fw, self.hw, self.port)
+        self.election = elect(fw.robot_module_ids)
+        self.coordinator = (CoordinatorRole(fw, self.election, self.port)
+                            if self.election.leader == fw.module_id else None)
+        self.finished = False
+        self.ticks = 0
+        self.port.listen(JOINT_COMMAND, JOINT_COMMAND.key(fw.robot, module=fw.module_id))
+        node.subscribe(SIM_STATUS, self._on_status)
+        node.subscribe(SENSE, self._on_sense, SENSE.key(fw.robot, module=fw.module_id))
+        # Declared last: whoever sees the token can count on the subscriptions.
+        self.token = node.token(liveliness_key(fw.robot, "module", fw.module_id))
+
+    def _on_sense(self, sense: pb.Sense, key: str) -> None:
+        self.node.stamp_ns = sense.header.stamp_ns
+        self.hw.load(sense)
+        messages = self.port.receive(sense.header.stamp_ns)
+        self.firmware.tick(messages)
+        if self.coordinator is not None:
+            self.coordinator.tick(self.hw.clock.now(), messages)
+        self.hw.flush()
+        self.ticks += 1
+
+    def _on_status(self, status: pb.SimStatus, key: str) -> None:
+        if status.state == pb.SIM_FINISHED:
+            self.finished = True

@@ -1,0 +1,183 @@
+"""Build the MuJoCo model of a scenario: chains of segments and passive nodes.
+
+Frames follow the paper's DH convention. Each link's frame has x along the
+chain and z along the hinge axis. A segment is two half-bodies: half A
+(plate A at x = 0, facing back) and half B, hinged to A about z at x = L/2,
+carrying plate B at x = L. The next link hangs off plate B, twisted about x
+by the connection's alpha. Consecutive hinge axes are therefore L apart, and
+(n + 1) L apart with n passive nodes between them, as in the paper.
+
+Every plate has a site whose x axis is the plate's outward normal; those
+sites are the plates' ground-truth poses.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from physics.scenario import Chain, Scenario
+
+ARMATURE = 0.01        # kg m^2: rotor inertia reflected through the gearbox (assumed)
+JOINT_DAMPING = 0.05   # N m s/rad: gearbox friction (assumed)
+SERVO_KP = 40.0        # N m/rad: the motor drive board's position loop (assumed)
+SERVO_KV = 1.0         # N m s/rad
+ALL_GROUPS = 0x7FFFFFFF
+
+
+def rpy_quat(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Quaternion (w, x, y, z) of R = Rz(yaw) Ry(pitch) Rx(roll), angles in radians."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return np.array([
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ])
+
+
+def _fmt(values: np.ndarray | tuple[float, ...] | list[float]) -> str:
+    return " ".join(f"{v:.9g}" for v in values)
+
+
+@dataclass
+class ModelIndex:
+    """Where each module's parts live inside the compiled model."""
+
+    joint_qpos: dict[int, int] = field(default_factory=dict)
+    joint_dof: dict[int, int] = field(default_factory=dict)
+    actuator: dict[int, int] = field(default_factory=dict)
+    plate_sites: dict[tuple[int, int], int] = field(default_factory=dict)  # (module, face)
+
+
+@dataclass
+class BuiltModel:
+    model: mujoco.MjModel
+    index: ModelIndex
+    xml: str
+
+
+def build_xml(scenario: Scenario) -> str:
+    gen = scenario.generation
+    L, W, H, P = gen.length, gen.width, gen.height, gen.plate
+    dt = scenario.time.physics_timestep_ms / 1000.0
+    limit = math.radians(scenario.joint_limit_deg)
+    half_mass = gen.mass / 2
+    plate_t = 0.002
+    parts: list[str] = []
+    actuators: list[str] = []
+    for ci, chain in enumerate(scenario.chains):
+        group = 1 << (ci % 31)
+        # Geoms of one chain do not collide with each other; other chains do.
+        contact = f'contype="{group}" conaffinity="{ALL_GROUPS ^ group}"'
+        parts.append(_chain_xml(chain, ci, L, W, H, P, plate_t, half_mass, limit, contact))
+        for seg in chain.segments:
+            m = seg.module_id
+            actuators.append(
+                f'<position name="m{m}_servo" joint="m{m}_hinge" kp="{SERVO_KP}" kv="{SERVO_KV}" '
+                f'ctrlrange="{-limit:.6f} {limit:.6f}" forcerange="{-gen.torque_limit} '
+                f'{gen.torque_limit}"/>'
+            )
+    return f"""<mujoco model="{scenario.robot}">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="{dt:.6f}" gravity="0 0 -9.81" integrator="implicitfast"/>
+  <default>
+    <joint armature="{ARMATURE}" damping="{JOINT_DAMPING}"/>
+    <geom friction="0.6 0.01 0.001" solref="0.004 1"/>
+  </default>
+  <visual><global offwidth="1280" offheight="960"/></visual>
+  <asset>
+    <material name="shell_g2" rgba="0.85 0.55 0.15 1"/>
+    <material name="shell_g3" rgba="0.25 0.55 0.85 1"/>
+    <material name="plate" rgba="0.2 0.2 0.2 1"/>
+    <material name="node" rgba="0.6 0.6 0.6 1"/>
+    <material name="frame" rgba="0.35 0.3 0.25 1"/>
+  </asset>
+  <worldbody>
+    <light pos="0 0 2" dir="0 0 -1" directional="true"/>
+    {"".join(parts)}
+  </worldbody>
+  <actuator>
+    {"".join(actuators)}
+  </actuator>
+</mujoco>
+"""
+
+
+def _chain_xml(chain: Chain, ci: int, L: float, W: float, H: float, P: float, t: float,
+               half_mass: float, limit: float, contact: str) -> str:
+    roll, pitch, yaw = (math.radians(v) for v in chain.base_rpy_deg)
+    quat = rpy_quat(roll, pitch, yaw)
+    shell = "shell_g2" if W > 0.06 else "shell_g3"
+    # The fixed frame the chain's first plate is bolted to.
+    frame = (f'<body name="{chain.name}_frame" pos="{_fmt(chain.base_position)}" '
+             f'quat="{_fmt(quat)}"><geom type="box" size="{L / 4} {P / 2} {P / 2}" '
+             f'pos="{-L / 4 - t} 0 0" material="frame" {contact}/>')
+    opened = 1
+    body: list[str] = [frame]
+    node_count = 0
+    for i, link in enumerate(chain.links):
+        alpha = math.radians(link.alpha_deg)
+        q = (math.cos(alpha / 2), math.sin(alpha / 2), 0.0, 0.0)
+        pos = "0 0 0" if i == 0 else f"{L if chain.links[i - 1].kind == 'node' else L / 2} 0 0"
+        if link.kind == "node":
+            node_count += 1
+            body.append(
+                f'<body name="{chain.name}_node{node_count}" pos="{pos}" quat="{_fmt(q)}">'
+                f'<inertial pos="{L / 2} 0 0" mass="{half_mass}" diaginertia="1e-4 1e-4 1e-4"/>'
+                f'<geom type="box" size="{L / 2} {L / 2} {L / 2}" pos="{L / 2} 0 0" '
+                f'material="node" {contact}/>'
+            )
+            opened += 1
+            continue
+        m = link.module_id
+        # Half A: plate A at x = 0, facing back along -x.
+        body.append(
+            f'<body name="m{m}_a" pos="{pos}" quat="{_fmt(q)}">'
+            f'<inertial pos="{L / 4} 0 0" mass="{half_mass}" '
+            f'diaginertia="{_box_inertia(half_mass, L / 2, W, H)}"/>'
+            f'<geom type="box" size="{L / 4 - t / 2} {W / 2} {H / 2}" pos="{L / 4 + t / 2} 0 0" '
+            f'material="{shell}" {contact}/>'
+            f'<geom type="box" size="{t / 2} {P / 2} {P / 2}" pos="{t / 2} 0 0" material="plate" '
+            f'{contact}/>'
+            f'<site name="m{m}_plate_a" pos="0 0 0" quat="0 0 0 1" size="0.004"/>'
+            # Half B, hinged about z at the centre of the segment.
+            f'<body name="m{m}_b" pos="{L / 2} 0 0">'
+            f'<joint name="m{m}_hinge" type="hinge" axis="0 0 1" range="{-limit:.6f} {limit:.6f}"/>'
+            f'<inertial pos="{L / 4} 0 0" mass="{half_mass}" '
+            f'diaginertia="{_box_inertia(half_mass, L / 2, W, H)}"/>'
+            f'<geom type="box" size="{L / 4 - t / 2} {W / 2} {H / 2}" pos="{L / 4 - t / 2} 0 0" '
+            f'material="{shell}" {contact}/>'
+            f'<geom type="box" size="{t / 2} {P / 2} {P / 2}" pos="{L / 2 - t / 2} 0 0" '
+            f'material="plate" {contact}/>'
+            f'<site name="m{m}_plate_b" pos="{L / 2} 0 0" size="0.004"/>'
+        )
+        opened += 2
+    body.append("</body>" * opened)
+    return "".join(body)
+
+
+def _box_inertia(mass: float, x: float, y: float, z: float) -> str:
+    return _fmt((mass * (y * y + z * z) / 12, mass * (x * x + z * z) / 12,
+                 mass * (x * x + y * y) / 12))
+
+
+def build_model(scenario: Scenario) -> BuiltModel:
+    """Compile the scenario into a MuJoCo model and index its modules."""
+    xml = build_xml(scenario)
+    model = mujoco.MjModel.from_xml_string(xml)
+    index = ModelIndex()
+    for m in scenario.module_ids:
+        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"m{m}_hinge")
+        index.joint_qpos[m] = int(model.jnt_qposadr[jid])
+        index.joint_dof[m] = int(model.jnt_dofadr[jid])
+        index.actuator[m] = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, f"m{m}_servo")
+        for face, name in ((0, "a"), (1, "b")):
+            index.plate_sites[(m, face)] = mujoco.mj_name2id(
+                model, mujoco.mjtObj.mjOBJ_SITE, f"m{m}_plate_{name}")
+    return BuiltModel(model, index, xml)

@@ -1,0 +1,355 @@
+"""Scenario files (TOML): the robot, its chains, time settings and task.
+
+Loading is strict: an unknown key, a wrong type or an inconsistent layout
+raises :class:`~bus.errors.ScenarioError` naming the file, the key and the
+fix. The format is documented in docs/scenarios.md.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from bus.catalogue import ROBOT_NAME
+from bus.errors import ScenarioError
+
+
+@dataclass(frozen=True)
+class Generation:
+    """Module geometry and drive figures of one PolyBot generation (metres, kg, N m)."""
+
+    name: str
+    length: float      # L: plate to plate when the joint is straight
+    width: float       # across the plate, perpendicular to the hinge axis
+    height: float      # along the hinge axis
+    plate: float       # square interface plate side
+    mass: float        # one segment
+    torque_limit: float
+    encoder_counts_per_rev: int
+    source: str
+
+
+GENERATIONS: dict[str, Generation] = {
+    # Paper, section III: "roughly L x W x H = 60 x 70 x 110 mm", plates about
+    # 50 x 50 mm. Mass, torque and encoder resolution are not in the paper:
+    # assumed (a brushless motor with gearbox, hall sensors times gear ratio).
+    "G2": Generation("G2", 0.060, 0.070, 0.110, 0.050, 0.40, 2.0, 4096,
+                     "paper III (size, plate); mass, torque, encoder assumed"),
+    # Paper, section IV: "roughly 50 x 50 x 50 mm", plates slightly smaller.
+    "G3": Generation("G3", 0.050, 0.050, 0.050, 0.045, 0.25, 1.2, 8192,
+                     "paper IV (size); mass, torque, encoder assumed"),
+}
+
+LINK_KINDS = ("segment", "node")
+ALPHAS = (0, 90, 180, 270)
+
+
+@dataclass(frozen=True)
+class Link:
+    """One element of a chain: a segment (a module with a joint) or a passive node."""
+
+    kind: str
+    module_id: int        # 0 for a passive node
+    alpha_deg: int        # DH twist of the connection to the previous link (0 for the first)
+    joint_deg: float      # initial joint angle (segments only)
+
+
+@dataclass(frozen=True)
+class Chain:
+    name: str
+    base_position: tuple[float, float, float]   # metres: where the first plate sits
+    base_rpy_deg: tuple[float, float, float]    # orientation of the chain's x axis
+    links: tuple[Link, ...]
+
+    @property
+    def segments(self) -> list[Link]:
+        return [link for link in self.links if link.kind == "segment"]
+
+
+@dataclass(frozen=True)
+class TimeSettings:
+    control_period_ms: float = 20.0   # one module firmware tick, one lockstep barrier
+    physics_timestep_ms: float = 2.0  # MuJoCo step; control_period is a multiple of it
+    max_duration_s: float = 60.0      # hard cap on simulated time
+    settle_s: float = 0.5             # simulated time kept after the mission ends
+    truth_period_ms: float = 100.0    # ground-truth snapshots (always at start and end)
+
+
+@dataclass(frozen=True)
+class Task:
+    """What the coordinator is asked to do. ``scripted_motion``: move joints to targets."""
+
+    kind: str = "scripted_motion"
+    targets_deg: dict[int, float] = field(default_factory=dict)
+    tolerance_deg: float = 1.0
+    max_speed_deg_s: float = 45.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    path: str
+    robot: str
+    generation: Generation
+    planar: bool
+    seed: int
+    description: str
+    joint_limit_deg: float
+    chains: tuple[Chain, ...]
+    time: TimeSettings
+    task: Task
+
+    @property
+    def module_ids(self) -> list[int]:
+        return [s.module_id for c in self.chains for s in c.segments]
+
+    @property
+    def name(self) -> str:
+        return Path(self.path).stem
+
+    @property
+    def ticks_per_control(self) -> int:
+        return round(self.time.control_period_ms / self.time.physics_timestep_ms)
+
+    def with_seed(self, seed: int | None) -> Scenario:
+        if seed is None:
+            return self
+        from dataclasses import replace
+
+        return replace(self, seed=seed)
+
+
+# ------------------------------------------------------------------ loading
+_TOP_KEYS = {"robot", "generation", "planar", "seed", "description", "joint_limit_deg",
+             "time", "chain", "task"}
+_CHAIN_KEYS = {"name", "base_position_mm", "base_rpy_deg", "links", "alpha_deg", "joint_deg",
+               "module_ids"}
+_TIME_KEYS = {f for f in TimeSettings.__dataclass_fields__}
+_TASK_KEYS = {f for f in Task.__dataclass_fields__}
+TASK_KINDS = ("scripted_motion",)
+
+
+class _Reader:
+    """Typed access to one TOML table with errors that name the key and the fix."""
+
+    def __init__(self, path: str, table: dict[str, Any], where: str, allowed: set[str]) -> None:
+        self.path, self.table, self.where = path, table, where
+        for key in table:
+            if key not in allowed:
+                raise self.error(key, f"unknown key {key!r}",
+                                 f"remove it or use one of: {', '.join(sorted(allowed))}")
+
+    def error(self, key: str, problem: str, fix: str) -> ScenarioError:
+        return ScenarioError(self.path, f"{self.where}{key}", problem, fix)
+
+    def get(self, key: str, kind: type | tuple[type, ...], default: Any = ..., fix: str = "") -> Any:
+        if key not in self.table:
+            if default is ...:
+                raise self.error(key, "missing", fix or f"add `{key} = ...`")
+            return default
+        value = self.table[key]
+        kinds = kind if isinstance(kind, tuple) else (kind,)
+        if isinstance(value, bool) and bool not in kinds:
+            value_ok = False
+        else:
+            value_ok = isinstance(value, kinds)
+        if not value_ok:
+            names = " or ".join(k.__name__ for k in kinds)
+            raise self.error(key, f"expected {names}, got {type(value).__name__} {value!r}",
+                             fix or f"write `{key}` as a {names}")
+        return value
+
+    def number(self, key: str, default: Any = ..., *, positive: bool = False) -> float:
+        value = float(self.get(key, (int, float), default))
+        if not math.isfinite(value):
+            raise self.error(key, f"{value} is not a finite number", "write a finite number")
+        if positive and value <= 0:
+            raise self.error(key, f"must be positive, got {value:g}", "write a value above 0")
+        return value
+
+    def vector(self, key: str, default: Any = ...) -> tuple[float, float, float]:
+        value = self.get(key, list, default)
+        if len(value) != 3 or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                      for v in value):
+            raise self.error(key, f"expected 3 numbers, got {value!r}", "write e.g. [0, 0, 0]")
+        return (float(value[0]), float(value[1]), float(value[2]))
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and check a scenario file; raise ScenarioError with the fix on bad input."""
+    path = str(path)
+    try:
+        with open(path, "rb") as fh:
+            raw = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ScenarioError(path, "(file)", "no such file",
+                            "check the path; shipped scenarios are in scenarios/") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(path, "(syntax)", f"not valid TOML ({err})",
+                            "fix the TOML syntax at that line") from None
+    return parse_scenario(raw, path)
+
+
+def parse_scenario(raw: dict[str, Any], path: str = "<scenario>") -> Scenario:
+    top = _Reader(path, raw, "", _TOP_KEYS)
+    robot = top.get("robot", str)
+    if not ROBOT_NAME.match(robot):
+        raise top.error("robot", f"{robot!r} is not a valid robot name",
+                        "use lower-case letters, digits, '-' or '_', starting with a letter")
+    gen_name = top.get("generation", str)
+    if gen_name not in GENERATIONS:
+        raise top.error("generation", f"unknown generation {gen_name!r}",
+                        f"use one of: {', '.join(GENERATIONS)}")
+    generation = GENERATIONS[gen_name]
+    planar = top.get("planar", bool, False)
+    seed = top.get("seed", int, 0)
+    if seed < 0:
+        raise top.error("seed", f"must not be negative, got {seed}", "use a seed >= 0")
+    joint_limit = top.number("joint_limit_deg", 90.0, positive=True)
+    if joint_limit > 180:
+        raise top.error("joint_limit_deg", f"{joint_limit:g} exceeds 180", "use at most 180")
+
+    time = _parse_time(path, top.get("time", dict, {}))
+    chain_tables = top.get("chain", list, fix="add at least one [[chain]] table")
+    if not chain_tables:
+        raise top.error("chain", "no chains", "add at least one [[chain]] table")
+    chains: list[Chain] = []
+    next_id = 1
+    for i, table in enumerate(chain_tables):
+        if not isinstance(table, dict):
+            raise top.error(f"chain[{i}]", "expected a table", "write it as [[chain]]")
+        chain = _parse_chain(path, table, i, next_id, planar, joint_limit)
+        chains.append(chain)
+        if chain.segments:
+            next_id = max(s.module_id for s in chain.segments) + 1
+
+    ids = [s.module_id for c in chains for s in c.segments]
+    dup = sorted({i for i in ids if ids.count(i) > 1})
+    if dup:
+        raise top.error("chain[].module_ids", f"module id {dup[0]} is used twice",
+                        "give every segment its own module id")
+    if not ids:
+        raise top.error("chain", "the robot has no segment", "add at least one \"segment\" link")
+    names = [c.name for c in chains]
+    if len(set(names)) != len(names):
+        raise top.error("chain[].name", "two chains share a name", "give every chain its own name")
+    _check_bases(path, chains, generation)
+
+    task = _parse_task(path, top.get("task", dict, {}), ids, joint_limit)
+    return Scenario(path=path, robot=robot, generation=generation, planar=planar, seed=seed,
+                    description=top.get("description", str, ""), joint_limit_deg=joint_limit,
+                    chains=tuple(chains), time=time, task=task)
+
+
+def _parse_time(path: str, table: dict[str, Any]) -> TimeSettings:
+    r = _Reader(path, table, "time.", _TIME_KEYS)
+    values = {k: r.number(k, getattr(TimeSettings, k), positive=True) for k in _TIME_KEYS}
+    settings = TimeSettings(**values)
+    ratio = settings.control_period_ms / settings.physics_timestep_ms
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise r.error("control_period_ms",
+                      f"{settings.control_period_ms:g} ms is not a whole multiple of "
+                      f"physics_timestep_ms {settings.physics_timestep_ms:g}",
+                      "choose a control period that is a multiple of the physics timestep")
+    if settings.physics_timestep_ms > 5:
+        raise r.error("physics_timestep_ms", f"{settings.physics_timestep_ms:g} ms is too coarse "
+                      "for stable joints", "use at most 5 ms")
+    return settings
+
+
+def _parse_chain(path: str, table: dict[str, Any], index: int, first_id: int, planar: bool,
+                 joint_limit: float) -> Chain:
+    r = _Reader(path, table, f"chain[{index}].", _CHAIN_KEYS)
+    name = r.get("name", str, f"chain{index}")
+    kinds = r.get("links", list, fix='list the links, e.g. links = ["segment", "node", "segment"]')
+    if not kinds:
+        raise r.error("links", "the chain is empty", 'add at least one "segment"')
+    for k in kinds:
+        if k not in LINK_KINDS:
+            raise r.error("links", f"unknown module type {k!r}",
+                          f"use one of: {', '.join(LINK_KINDS)}")
+    if kinds[0] != "segment":
+        raise r.error("links", "a chain must start with a segment (its first plate holds the base)",
+                      "put a \"segment\" first")
+    n_conn = len(kinds) - 1
+    alphas = r.get("alpha_deg", list, [0] * n_conn)
+    if len(alphas) != n_conn:
+        raise r.error("alpha_deg", f"expected {n_conn} angles (one per connection between "
+                      f"consecutive links), got {len(alphas)}",
+                      f"list exactly {n_conn} values from {ALPHAS}")
+    for a in alphas:
+        if a not in ALPHAS or isinstance(a, bool):
+            raise r.error("alpha_deg", f"{a!r} is not a mating orientation",
+                          f"use one of {ALPHAS} (plates mate at 90 degree steps)")
+        if planar and a not in (0, 180):
+            raise r.error("alpha_deg", f"{a} turns a hinge axis out of the plane of a planar robot",
+                          "use 0 or 180, or set planar = false")
+    n_seg = kinds.count("segment")
+    joints = r.get("joint_deg", list, [0.0] * n_seg)
+    if len(joints) != n_seg:
+        raise r.error("joint_deg", f"expected {n_seg} angles (one per segment), got {len(joints)}",
+                      f"list exactly {n_seg} initial joint angles")
+    for j in joints:
+        if isinstance(j, bool) or not isinstance(j, (int, float)) or not math.isfinite(j):
+            raise r.error("joint_deg", f"{j!r} is not a number", "write angles in degrees")
+        if abs(j) > joint_limit:
+            raise r.error("joint_deg", f"{j:g} exceeds the joint limit {joint_limit:g}",
+                          "keep initial angles within joint_limit_deg")
+    ids = r.get("module_ids", list, list(range(first_id, first_id + n_seg)))
+    if len(ids) != n_seg or not all(isinstance(i, int) and not isinstance(i, bool) and 1 <= i <= 250
+                                    for i in ids):
+        raise r.error("module_ids", f"expected {n_seg} ids from 1 to 250, got {ids!r}",
+                      "give one id per segment (CAN ids leave 8 bits for the module)")
+    position_mm = r.vector("base_position_mm", [0, 0, 0])
+    rpy = r.vector("base_rpy_deg", [0, 0, 0])
+    if planar and (rpy[0] % 180 != 0 or rpy[1] != 0):
+        raise r.error("base_rpy_deg", f"roll {rpy[0]:g} / pitch {rpy[1]:g} tilt a planar robot",
+                      "use roll 0 or 180 and pitch 0, or set planar = false")
+    links: list[Link] = []
+    seg = 0
+    for i, kind in enumerate(kinds):
+        alpha = int(alphas[i - 1]) if i else 0
+        if kind == "segment":
+            links.append(Link("segment", int(ids[seg]), alpha, float(joints[seg])))
+            seg += 1
+        else:
+            links.append(Link("node", 0, alpha, 0.0))
+    return Chain(name, tuple(v / 1000.0 for v in position_mm), rpy, tuple(links))  # type: ignore[arg-type]
+
+
+def _check_bases(path: str, chains: list[Chain], gen: Generation) -> None:
+    for i, a in enumerate(chains):
+        for j in range(i + 1, len(chains)):
+            b = chains[j]
+            d = math.dist(a.base_position, b.base_position)
+            if d < gen.length:
+                raise ScenarioError(
+                    path, f"chain[{j}].base_position_mm",
+                    f"base of {b.name!r} is {d * 1000:.0f} mm from the base of {a.name!r}, "
+                    f"closer than one module ({gen.length * 1000:.0f} mm): the bases overlap",
+                    "move the bases apart")
+
+
+def _parse_task(path: str, table: dict[str, Any], ids: list[int], joint_limit: float) -> Task:
+    r = _Reader(path, table, "task.", _TASK_KEYS)
+    kind = r.get("kind", str, "scripted_motion")
+    if kind not in TASK_KINDS:
+        raise r.error("kind", f"unknown task {kind!r}", f"use one of: {', '.join(TASK_KINDS)}")
+    raw_targets = r.get("targets_deg", dict, {})
+    targets: dict[int, float] = {}
+    for key, value in raw_targets.items():
+        if not key.isdigit() or int(key) not in ids:
+            raise r.error(f"targets_deg.{key}", f"no segment has module id {key}",
+                          f"use module ids of this robot: {', '.join(map(str, ids))}")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise r.error(f"targets_deg.{key}", f"{value!r} is not a number",
+                          "write the angle in degrees")
+        if abs(value) > joint_limit:
+            raise r.error(f"targets_deg.{key}", f"{value:g} exceeds the joint limit {joint_limit:g}",
+                          "keep targets within joint_limit_deg")
+        targets[int(key)] = float(value)
+    return Task(kind=kind, targets_deg=targets,
+                tolerance_deg=r.number("tolerance_deg", 1.0, positive=True),
+                max_speed_deg_s=r.number("max_speed_deg_s", 45.0, positive=True))

@@ -1,0 +1,260 @@
+"""The physics server: steps MuJoCo and plays the real world for the modules.
+
+Each control tick it sends every live module its wires (:data:`SENSE`: the
+encoder and the sim clock), collects their motor drives (:data:`DRIVE`),
+applies them in module-id order and steps MuJoCo ``ticks_per_control``
+times. In ``lockstep`` mode it waits for every live module's drive before it
+advances; in ``realtime`` mode it keeps to the wall clock and uses whatever
+drive arrived last. A module whose liveliness token goes is dropped from the
+barrier and its motor holds the last setpoint (a brake).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+
+import mujoco
+import numpy as np
+
+from bus.catalogue import DRIVE, SENSE, SIM_CONTROL, SIM_STATUS, TRUTH, liveliness_key
+from bus.errors import RunError
+from bus.node import Node
+from bus.proto import polybot_pb2 as pb
+from physics.model import build_model
+from physics.scenario import Scenario
+
+log = logging.getLogger("polybot.physics")
+
+MODES = ("lockstep", "realtime")
+STATUS_PERIOD_S = 0.5
+
+
+class PhysicsServer:
+    """One simulated world for one robot."""
+
+    def __init__(self, node: Node, scenario: Scenario, mode: str = "lockstep",
+                 *, expect_recorder: bool = False, barrier_timeout_s: float = 20.0,
+                 start_timeout_s: float = 60.0) -> None:
+        if mode not in MODES:
+            raise RunError(f"unknown mode {mode!r}; use one of: {', '.join(MODES)}")
+        self.node, self.scenario, self.mode = node, scenario, mode
+        self.built = build_model(scenario)
+        self.model = self.built.model
+        self.data = mujoco.MjData(self.model)
+        self.index = self.built.index
+        gen = scenario.generation
+        self.counts_per_rad = gen.encoder_counts_per_rev / (2 * math.pi)
+        for chain in scenario.chains:
+            for seg in chain.segments:
+                q = math.radians(seg.joint_deg)
+                self.data.qpos[self.index.joint_qpos[seg.module_id]] = q
+                self.data.ctrl[self.index.actuator[seg.module_id]] = q
+        mujoco.mj_forward(self.model, self.data)
+
+        self.expected = set(scenario.module_ids)
+        self.expect_recorder = expect_recorder
+        self.barrier_timeout_s = barrier_timeout_s
+        self.start_timeout_s = start_timeout_s
+        self.period_ns = int(round(scenario.time.control_period_ms * 1e6))
+        self.substeps = scenario.ticks_per_control
+        self.truth_every = max(1, round(scenario.time.truth_period_ms / scenario.time.control_period_ms))
+        self.max_ticks = int(scenario.time.max_duration_s * 1e9 // self.period_ns)
+
+        self.tick = 0
+        self.live: set[int] = set()
+        self.recorder_live = False
+        self.drives: dict[int, pb.Drive] = {}
+        self.last_drive: dict[int, pb.Drive] = {}
+        self.stop_at_ns: int | None = None
+        self.stop_reason = ""
+        self.stop_late = False
+        self.wall_start = 0.0
+        self.state = pb.SIM_WAITING
+        self._cond = threading.Condition()
+        self._last_status = 0.0
+        self.on_tick: Callable[[int], None] | None = None
+        self.abort = threading.Event()   # set from a signal handler: stop at the next tick
+
+        node.subscribe(DRIVE, self._on_drive)
+        node.subscribe(SIM_CONTROL, self._on_control)
+        node.watch(liveliness_key(scenario.robot, "*", "*"), self._on_token)
+
+    # -- inputs ---------------------------------------------------------------
+    def _on_drive(self, msg: pb.Drive, key: str) -> None:
+        module = msg.header.src
+        with self._cond:
+            if module not in self.expected:
+                self.node.drop("drive", f"unknown module {module}", key)
+                return
+            self.last_drive[module] = msg
+            if msg.tick == self.tick:
+                self.drives[module] = msg
+                self._cond.notify_all()
+
+    def _on_control(self, msg: pb.SimControl, key: str) -> None:
+        if msg.command != pb.SIM_STOP:
+            return
+        with self._cond:
+            now_ns = self.tick * self.period_ns
+            at = msg.stop_at_ns if msg.stop_at_ns else now_ns
+            if at < now_ns:
+                self.stop_late, at = True, now_ns
+            if self.stop_at_ns is None or at < self.stop_at_ns:
+                self.stop_at_ns, self.stop_reason = at, msg.reason
+            self._cond.notify_all()
+
+    def _on_token(self, key: str, alive: bool) -> None:
+        parts = key.split("/")
+        role, ident = parts[-2], parts[-1]
+        with self._cond:
+            if role == "module" and ident.isdigit() and int(ident) in self.expected:
+                if alive:
+                    self.live.add(int(ident))
+                else:
+                    self.live.discard(int(ident))
+                    if self.state == pb.SIM_RUNNING:
+                        log.warning("module %s went away at tick %d; its motor holds its last "
+                                    "setpoint", ident, self.tick)
+            elif role == "recorder":
+                self.recorder_live = alive
+            self._cond.notify_all()
+
+    # -- outputs --------------------------------------------------------------
+    def _publish_status(self, detail: str = "") -> None:
+        sim_s = self.tick * self.period_ns / 1e9
+        wall = time.monotonic() - self.wall_start if self.wall_start else 0.0
+        self.node.publish(SIM_STATUS, pb.SimStatus(
+            tick=self.tick, sim_time_s=sim_s, wall_time_s=wall,
+            real_time_factor=sim_s / wall if wall > 0 else 0.0, state=self.state,
+            live_modules=len(self.live), detail=detail, stop_late=self.stop_late))
+        self._last_status = time.monotonic()
+
+    def _publish_truth(self) -> None:
+        msg = pb.Truth()
+        quat = np.zeros(4)
+        for (module, face), sid in sorted(self.index.plate_sites.items()):
+            pos = self.data.site_xpos[sid]
+            mujoco.mju_mat2Quat(quat, self.data.site_xmat[sid])
+            msg.plates.add(module_id=module, face=face, px=pos[0], py=pos[1], pz=pos[2],
+                           qw=quat[0], qx=quat[1], qy=quat[2], qz=quat[3])
+        for module in sorted(self.expected):
+            msg.joints.add(module_id=module,
+                           angle_rad=self.data.qpos[self.index.joint_qpos[module]],
+                           velocity_rad_s=self.data.qvel[self.index.joint_dof[module]],
+                           torque_nm=self.data.actuator_force[self.index.actuator[module]])
+        self.node.publish(TRUTH, msg)
+
+    def _publish_senses(self) -> None:
+        for module in sorted(self.live):
+            q = self.data.qpos[self.index.joint_qpos[module]]
+            self.node.publish(SENSE, pb.Sense(
+                tick=self.tick, encoder_counts=int(round(q * self.counts_per_rad)),
+                period_ns=self.period_ns), module=module)
+
+    def _apply_drives(self) -> None:
+        torque_max = self.scenario.generation.torque_limit
+        source = self.drives if self.mode == "lockstep" else self.last_drive
+        for module in sorted(source):
+            drive = source[module]
+            act = self.index.actuator[module]
+            self.data.ctrl[act] = drive.setpoint_rad
+            limit = min(drive.torque_limit_nm, torque_max)
+            self.model.actuator_forcerange[act] = (-limit, limit)
+
+    # -- the loop -------------------------------------------------------------
+    def wait_for_participants(self) -> None:
+        deadline = time.monotonic() + self.start_timeout_s
+        with self._cond:
+            while not (self.live >= self.expected and (self.recorder_live or not self.expect_recorder)):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    missing = sorted(self.expected - self.live)
+                    raise RunError(
+                        f"timed out after {self.start_timeout_s:.0f} s waiting for modules "
+                        f"{missing}{' and the recorder' if not self.recorder_live and self.expect_recorder else ''}"
+                        "; check that their processes started (see their log lines above)")
+                if time.monotonic() - self._last_status > STATUS_PERIOD_S:
+                    self._cond.release()
+                    try:
+                        self._publish_status("waiting for modules")
+                    finally:
+                        self._cond.acquire()
+                if self.abort.is_set():
+                    raise RunError("interrupted while waiting for modules")
+                self._cond.wait(timeout=min(left, 0.1))
+
+    def _wait_barrier(self) -> None:
+        deadline = time.monotonic() + self.barrier_timeout_s
+        with self._cond:
+            while not self.live <= set(self.drives):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    missing = sorted(self.live - set(self.drives))
+                    raise RunError(f"modules {missing} did not answer tick {self.tick} within "
+                                   f"{self.barrier_timeout_s:.0f} s")
+                if self.abort.is_set():
+                    return
+                self._cond.wait(timeout=min(left, 0.1))
+
+    def _should_stop(self) -> bool:
+        if self.abort.is_set():
+            self.stop_reason = "interrupted"
+            return True
+        now_ns = self.tick * self.period_ns
+        if self.stop_at_ns is not None and now_ns >= self.stop_at_ns:
+            return True
+        if self.tick >= self.max_ticks:
+            self.stop_reason = self.stop_reason or "max_duration_s reached"
+            return True
+        return False
+
+    def run(self) -> None:
+        """Wait for every participant, then simulate until told to stop or out of time."""
+        self.state = pb.SIM_WAITING
+        self.wait_for_participants()
+        self.state = pb.SIM_RUNNING
+        self.wall_start = time.monotonic()
+        self.node.stamp_ns = 0
+        self._publish_status("running")
+        self._publish_truth()
+        while True:
+            self.node.stamp_ns = self.tick * self.period_ns
+            with self._cond:
+                self.drives = {}
+            self._publish_senses()
+            if self.mode == "lockstep":
+                self._wait_barrier()
+            else:
+                target = self.wall_start + (self.tick + 1) * self.period_ns / 1e9
+                delay = target - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+            with self._cond:
+                self._apply_drives()
+            for _ in range(self.substeps):
+                mujoco.mj_step(self.model, self.data)
+            self.tick += 1
+            self.node.stamp_ns = self.tick * self.period_ns
+            if self.tick % self.truth_every == 0:
+                self._publish_truth()
+            if self.on_tick is not None:
+                self.on_tick(self.tick)
+            if time.monotonic() - self._last_status > STATUS_PERIOD_S:
+                self._publish_status("running")
+            with self._cond:
+                stop = self._should_stop()
+            if stop:
+                break
+        if self.tick % self.truth_every != 0:
+            self._publish_truth()
+        self.state = pb.SIM_FINISHED
+        self._publish_status(self.stop_reason or "finished")
+
+    @property
+    def sim_time_s(self) -> float:
+        return self.tick * self.period_ns / 1e9
+
