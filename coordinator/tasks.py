@@ -12,7 +12,7 @@ from bus.proto import polybot_pb2 as pb
 from modules.robot_bus import RobotBusPort
 
 STATUS_PERIOD_S = 1.0
-SETTLE_TICKS = 5         # consecutive ticks every joint must stay at target
+SETTLE_S = 0.3           # every joint must stay at target this long
 STALL_S = 10.0           # no joint came closer for this long: the task failed
 
 
@@ -27,7 +27,7 @@ class ScriptedMotion:
         self.state = pb.MISSION_RUNNING
         self.sent = False
         self.angles: dict[int, float] = {}
-        self.settled_ticks = 0
+        self.settled_since: float | None = None
         self.best_error = math.inf
         self.best_time = 0.0
         self.last_status = -math.inf
@@ -54,8 +54,11 @@ class ScriptedMotion:
         worst = max(errors, default=0.0)
         if worst < self.best_error - 1e-4:
             self.best_error, self.best_time = worst, now
-        self.settled_ticks = self.settled_ticks + 1 if at_target == len(errors) else 0
-        if self.settled_ticks >= SETTLE_TICKS:
+        if at_target < len(errors):
+            self.settled_since = None
+        elif self.settled_since is None:
+            self.settled_since = now
+        if self.settled_since is not None and now - self.settled_since >= SETTLE_S:
             self.state = pb.MISSION_SUCCEEDED
         elif now - self.best_time > STALL_S:
             self.state = pb.MISSION_FAILED

@@ -87,7 +87,7 @@ def _stop_children(children: list[Child], grace_s: float) -> None:
 
 
 def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress | None = None,
-              scenario_path: str | None = None) -> RunResult:
+              scenario_path: str | None = None, record: bool = True) -> RunResult:
     progress = progress or Progress(enabled=False)
     out_dir.mkdir(parents=True, exist_ok=True)
     logs = out_dir / "logs"
@@ -110,9 +110,10 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
     failure = ""
     wall0 = time.monotonic()
     try:
-        children.append(_spawn("recorder", None, ["bus.recorder", "--robot", scenario.robot,
-                                                  "--out", str(out_dir / "log.mcap"),
-                                                  *child_zenoh], logs))
+        if record:
+            children.append(_spawn("recorder", None, ["bus.recorder", "--robot", scenario.robot,
+                                                      "--out", str(out_dir / "log.mcap"),
+                                                      *child_zenoh], logs))
         for config in module_configs(scenario, lockstep=mode == "lockstep"):
             path = flash / f"module-{config.firmware.module_id}.json"
             config.write(path)
@@ -120,11 +121,13 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
                                    ["modules.process", "--flash", str(path), *child_zenoh], logs))
         physics = _spawn("physics", None,
                          ["physics.process", scenario_path or scenario.path, "--seed",
-                          str(scenario.seed), "--mode", mode, "--expect-recorder", *child_zenoh],
+                          str(scenario.seed), "--mode", mode,
+                          *(["--expect-recorder"] if record else []), *child_zenoh],
                          logs)
         children.append(physics)
         progress.say(f"started {len(children)} processes: physics (pid {physics.popen.pid}), "
-                     f"{len(scenario.module_ids)} modules, recorder; router at {endpoint}")
+                     f"{len(scenario.module_ids)} modules{', recorder' if record else ''}; "
+                     f"router at {endpoint}")
         stopping = False
         while physics.popen.poll() is None:
             if interrupted.is_set() and not stopping:

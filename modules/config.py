@@ -26,6 +26,9 @@ class FirmwareConfig:
     settle_band_rad: float
     robot_module_ids: tuple[int, ...]
     lockstep: bool = True
+    # Joint state goes out every this many control ticks: 5 x 20 ms = 10 Hz,
+    # so that 100 modules stay near 1,000 frames/s on a 1 Mbit/s CAN bus.
+    state_every_ticks: int = 5
     task: dict[str, Any] = field(default_factory=dict)
 
 

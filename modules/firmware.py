@@ -2,8 +2,9 @@
 
 Once per control tick: read the encoder, act on the robot-bus messages
 received since the last tick, move the servo setpoint towards the commanded
-angle at a bounded speed (with a slow integral trim that removes steady
-error under load), drive the motor and report the joint state.
+angle at a bounded speed and drive the motor (the drive board's servo
+closes the position loop: an outer integral trim here made long chains
+oscillate), and report the joint state every few ticks.
 """
 
 from __future__ import annotations
@@ -18,8 +19,6 @@ from modules.config import FirmwareConfig
 from modules.hardware import SegmentHardware
 from modules.robot_bus import RobotBusPort
 
-TRIM_GAIN = 2.0        # 1/s: integral trim on the encoder error
-TRIM_LIMIT = 0.1       # rad: the trim never exceeds this
 
 
 class SegmentFirmware:
@@ -29,11 +28,11 @@ class SegmentFirmware:
         self.epoch = 0                      # newest coordinator term seen
         self.target: float | None = None    # commanded angle, None until the first tick
         self.speed = config.default_speed_rad_s
-        self.trajectory = 0.0               # setpoint before trim
-        self.trim = 0.0
+        self.trajectory = 0.0               # the speed-limited servo setpoint
         self.last_angle: float | None = None
         self.last_time = 0.0
         self.rejected = False
+        self.ticks = 0
 
     @property
     def angle(self) -> float:
@@ -71,13 +70,14 @@ class SegmentFirmware:
         assert self.target is not None
         step = self.speed * dt
         self.trajectory += max(-step, min(step, self.target - self.trajectory))
-        if abs(self.trajectory - self.target) < 1e-9:
-            self.trim += TRIM_GAIN * (self.trajectory - angle) * dt
-            self.trim = max(-TRIM_LIMIT, min(TRIM_LIMIT, self.trim))
         limit = self.config.joint_limit_rad
-        setpoint = max(-limit, min(limit, self.trajectory + self.trim))
+        setpoint = max(-limit, min(limit, self.trajectory))
         self.hw.joint.drive(setpoint, self.config.torque_limit_nm)
 
+        self.last_angle, self.last_time = angle, now
+        self.ticks += 1
+        if (self.ticks - 1) % max(1, self.config.state_every_ticks):
+            return
         flags = 0
         if abs(angle - self.target) <= self.config.settle_band_rad:
             flags |= pb.JOINT_AT_TARGET
@@ -88,4 +88,3 @@ class SegmentFirmware:
         self.port.send(JOINT_STATE, pb.JointState(
             angle_rad=angle, velocity_rad_s=velocity, target_rad=self.target, flags=flags),
             module=self.config.module_id)
-        self.last_angle, self.last_time = angle, now

@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     except PolybotError as err:
         print(f"polybot-module {config.firmware.module_id}: {err}", file=sys.stderr)
         return 2
-    node = Node(transport, config.firmware.robot, config.firmware.module_id, inline=False,
+    node = Node(transport, config.firmware.robot, config.firmware.module_id, inline=True,
                 name=f"module {config.firmware.module_id}")
     runtime: ModuleRuntime | None = None
     try:

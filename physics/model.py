@@ -22,9 +22,9 @@ import numpy as np
 from physics.scenario import Chain, Scenario
 
 ARMATURE = 0.01        # kg m^2: rotor inertia reflected through the gearbox (assumed)
-JOINT_DAMPING = 0.05   # N m s/rad: gearbox friction (assumed)
+JOINT_DAMPING = 0.5    # N m s/rad: gearbox friction and motor back-EMF (assumed)
 SERVO_KP = 40.0        # N m/rad: the motor drive board's position loop (assumed)
-SERVO_KV = 1.0         # N m s/rad
+SERVO_KV = 3.0         # N m s/rad
 ALL_GROUPS = 0x7FFFFFFF
 
 

@@ -72,7 +72,7 @@ class ZenohTransport(Transport):
                         key,
                         congestion_control=zenoh.CongestionControl.BLOCK,
                         reliability=zenoh.Reliability.RELIABLE,
-                        express=True,
+                        express=False,
                     )
                     self._publishers[key] = publisher
         publisher.put(payload)
