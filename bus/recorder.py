@@ -172,7 +172,8 @@ def inspect_log(path: str | Path) -> LogInfo:
         by_id: dict[int, ChannelInfo] = {}
         first, last = None, 0
         try:
-            for schema, channel, message in NonSeekingReader(fh, validate_crcs=False).iter_messages():
+            stream = NonSeekingReader(fh, validate_crcs=False)
+            for schema, channel, message in stream.iter_messages(log_time_order=False):
                 ci = by_id.get(channel.id)
                 if ci is None:
                     ci = by_id[channel.id] = ChannelInfo(channel.topic, schema.name if schema else "-",

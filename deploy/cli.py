@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from bus.errors import PolybotError
+from bus.errors import PolybotError, RunError
 from deploy.progress import Progress
 
 TRANSPORTS = ("local", "zenoh")
@@ -101,9 +101,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "run":
             return _cmd_run(args)
         return _cmd_inspect(args)
+    except RunError as err:  # the input was fine; the run could not finish
+        print(f"polybot: run failed: {err}", file=sys.stderr)
+        return 1
     except PolybotError as err:
         print(f"polybot: error: {err}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `polybot inspect LOG | head`
+        sys.stderr.close()
+        return 0
     except KeyboardInterrupt:
         print("polybot: interrupted", file=sys.stderr)
         return 130

@@ -1,0 +1,231 @@
+"""Whole runs over real Zenoh on loopback: separate OS processes, supervised."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import psutil
+import pytest
+from google.protobuf import descriptor_pb2
+from mcap.reader import make_reader
+
+from bus.catalogue import JOINT_COMMAND, SENSE
+from bus.node import Node
+from bus.proto import polybot_pb2 as pb
+from bus.transport import open_transport
+from bus.zenoh_config import ZenohSettings
+from tests.conftest import ROOT, SCENARIOS, TEST_SCENARIOS, polybot_cmd, run_polybot
+
+GROW = str(SCENARIOS / "g2_grow_arm.toml")
+LONG = str(TEST_SCENARIOS / "long_hold.toml")
+
+
+def read_messages(log: Path, skip_sim: bool = True) -> list[tuple[int, str, bytes]]:
+    """Every message as (sim stamp, channel, bytes), in a canonical order.
+
+    The sim plane carries wall-clock progress, so it is left out when runs
+    are compared.
+    """
+    rows = []
+    with open(log, "rb") as fh:
+        for _, channel, message in make_reader(fh).iter_messages():
+            if skip_sim and "/sim/" in channel.topic:
+                continue
+            rows.append((message.log_time, channel.topic, message.data))
+    return sorted(rows)
+
+
+@pytest.fixture(scope="module")
+def grow_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[subprocess.CompletedProcess[str], Path]:
+    out = tmp_path_factory.mktemp("grow") / "run"
+    done = run_polybot("run", GROW, "--transport", "zenoh", "--out", str(out))
+    return done, out
+
+
+def test_grow_arm_runs_as_separate_processes(grow_run) -> None:
+    done, out = grow_run
+    assert done.returncode == 0, done.stdout + done.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    roles = [p["role"] for p in summary["processes"]]
+    assert roles.count("physics") == 1 and roles.count("recorder") == 1
+    assert sorted(p["module_id"] for p in summary["processes"] if p["role"] == "module") == list(range(1, 8))
+    pids = [p["pid"] for p in summary["processes"]]
+    assert len(set(pids)) == 9, "physics, seven modules and the recorder are nine processes"
+    assert os.getpid() not in pids
+    assert all(p["exit_status"] == 0 for p in summary["processes"])
+    assert summary["router"].startswith("tcp/127.0.0.1:")
+
+
+def test_grow_arm_reaches_every_target(grow_run) -> None:
+    done, out = grow_run
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["success"] is True
+    assert summary["mission"]["state"] == "succeeded"
+    assert len(summary["joints"]) == 7
+    for joint in summary["joints"]:
+        assert joint["error_deg"] <= 1.0, joint
+    for key in ("scenario", "generation", "transport", "mode", "seed", "processes", "sim_time_s",
+                "wall_time_s", "real_time_factor", "success", "phases", "coordinator", "topology"):
+        assert key in summary
+    assert (summary["scenario"], summary["generation"], summary["transport"], summary["mode"],
+            summary["seed"]) == ("g2_grow_arm", "G2", "zenoh", "lockstep", 7)
+    assert summary["sim_time_s"] > 0 and summary["wall_time_s"] > 0
+    assert summary["real_time_factor"] == pytest.approx(summary["sim_time_s"] / summary["wall_time_s"])
+    assert "run folder:" in done.stdout and "SUCCESS" in done.stdout
+
+
+def test_grow_arm_log_carries_protobuf_schemas(grow_run) -> None:
+    _, out = grow_run
+    with open(out / "log.mcap", "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary is not None
+        schemas = {s.name: s for s in summary.schemas.values()}
+        topics = {c.topic for c in summary.channels.values()}
+        for s in schemas.values():
+            assert s.encoding == "protobuf"
+            fds = descriptor_pb2.FileDescriptorSet.FromString(s.data)
+            assert any(s.name.split(".")[-1] in [m.name for m in f.message_type] for f in fds.file)
+        assert {"polybot.v1.JointState", "polybot.v1.Sense", "polybot.v1.Drive",
+                "polybot.v1.Truth"} <= set(schemas)
+        assert {"polybot/grow/hw/3/sense", "polybot/grow/hw/3/drive",
+                "polybot/grow/bus/joint_state/3", "polybot/grow/bus/joint_cmd/3",
+                "polybot/grow/truth/state", "polybot/grow/bus/mission"} <= topics
+        assert all(c.message_encoding == "protobuf" for c in summary.channels.values())
+
+
+def test_inspect_lists_channels(grow_run) -> None:
+    _, out = grow_run
+    done = run_polybot("inspect", str(out))
+    assert done.returncode == 0, done.stderr
+    assert "polybot/grow/hw/1/sense" in done.stdout and "polybot.v1.Sense" in done.stdout
+    total = int(re.search(r"(\d+) messages on", done.stdout).group(1))
+    assert total == len(read_messages(out / "log.mcap", skip_sim=False))
+
+
+def test_lockstep_is_reproducible(grow_run, tmp_path: Path) -> None:
+    """Same scenario and seed: the same messages at the same sim times, on either transport."""
+    _, first = grow_run
+    again = tmp_path / "again"
+    done = run_polybot("run", GROW, "--transport", "zenoh", "--out", str(again), "--quiet")
+    assert done.returncode == 0, done.stderr
+    local = tmp_path / "local"
+    done = run_polybot("run", GROW, "--transport", "local", "--out", str(local), "--quiet")
+    assert done.returncode == 0, done.stderr
+    a = read_messages(first / "log.mcap")
+    b = read_messages(again / "log.mcap")
+    c = read_messages(local / "log.mcap")
+    assert len(a) > 1000
+    assert a == b
+    assert a == c
+
+
+def _start_long_run(out: Path) -> tuple[subprocess.Popen[str], str, list[psutil.Process]]:
+    proc = subprocess.Popen(polybot_cmd("run", LONG, "--transport", "zenoh", "--out", str(out)),
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    endpoint = ""
+    deadline = time.monotonic() + 60
+    assert proc.stderr is not None
+    while time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        m = re.search(r"router at (tcp/127\.0\.0\.1:\d+)", line)
+        if m:
+            endpoint = m.group(1)
+            break
+    assert endpoint, "the launcher never said where its router is"
+    # Wait until the physics server is stepping (the run folder's log grows).
+    while time.monotonic() < deadline and not _running(out):
+        time.sleep(0.1)
+    children = psutil.Process(proc.pid).children(recursive=True)
+    assert len(children) == 9
+    return proc, endpoint, children
+
+
+def _running(out: Path) -> bool:
+    return (out / "log.mcap").exists() and (out / "log.mcap").stat().st_size > 64 * 1024
+
+
+def _wait_gone(procs: list[psutil.Process], timeout: float) -> list[psutil.Process]:
+    deadline = time.monotonic() + timeout
+    alive = procs
+    while time.monotonic() < deadline:
+        alive = [p for p in procs if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
+        if not alive:
+            return []
+        time.sleep(0.05)
+    return alive
+
+
+def test_ctrl_c_stops_everything_within_5_s(tmp_path: Path) -> None:
+    proc, _, children = _start_long_run(tmp_path / "run")
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    try:
+        out, err = proc.communicate(timeout=5)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert time.monotonic() - t0 < 5.0
+    assert not _wait_gone(children, 0.5), "children outlived the launcher"
+    assert proc.returncode == 1
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["success"] is False and "interrupted" in summary["failure"]
+    with open(tmp_path / "run" / "log.mcap", "rb") as fh:
+        assert make_reader(fh).get_summary() is not None, "the recorder closed its log"
+
+
+def test_dead_child_is_reported_and_the_run_ends_cleanly(tmp_path: Path) -> None:
+    proc, _, children = _start_long_run(tmp_path / "run")
+    victim = next(p for p in children if "modules.process" in " ".join(p.cmdline())
+                  and "module-4.json" in " ".join(p.cmdline()))
+    victim.kill()
+    try:
+        out, err = proc.communicate(timeout=15)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert not _wait_gone(children, 1.0)
+    assert proc.returncode == 1
+    assert re.search(rf"module 4 \(pid {victim.pid}\) exited with status -9", err), err
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert "module 4" in summary["failure"]
+
+
+def test_garbage_on_the_bus_is_counted_logged_once_and_dropped(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    proc, endpoint, children = _start_long_run(out)
+    try:
+        transport = open_transport("zenoh", settings=ZenohSettings(mode="client", connect=(endpoint,)))
+        vandal = Node(transport, "longhold", 99, name="vandal")
+        try:
+            for _ in range(20):
+                transport.publish(JOINT_COMMAND.key("longhold", module=3), b"\xff\x00garbage")
+                transport.publish(SENSE.key("longhold", module=3), b"\x12\x34")
+            bad_schema = pb.JointCommand(target_module=3, epoch=1, angle_rad=0.1)
+            bad_schema.header.schema = 42
+            transport.publish(JOINT_COMMAND.key("longhold", module=3), bad_schema.SerializeToString())
+            nan = pb.JointCommand(target_module=3, epoch=1, angle_rad=float("nan"))
+            vandal.publish(JOINT_COMMAND, nan, module=3)
+            far = pb.JointCommand(target_module=3, epoch=1, angle_rad=3.0)
+            vandal.publish(JOINT_COMMAND, far, module=3)
+            time.sleep(1.0)
+        finally:
+            vandal.close()
+        time.sleep(0.5)
+        assert all(p.is_running() for p in children), "a process died of garbage"
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=10)
+    log = (out / "logs" / "module-3.log").read_text()
+    assert log.count("dropped joint_cmd message") >= 3, log     # garbage, schema, NaN: one line each
+    assert log.count("undecodable bytes") == 2, log              # once for joint_cmd, once for sense
+    assert "schema version 42" in log and "nan" in log.lower()
+    assert "out-of-range angle" in log
+    assert not _wait_gone(children, 1.0)
