@@ -120,8 +120,12 @@ def _all(*checks: Validator) -> Validator:
     return check
 
 
+FLOAT32_SLACK = 1e-6
+"""Angles travel as float32: float32(pi) is a little above math.pi."""
+
+
 def _angle_within_turn(msg: Message) -> str | None:
-    if abs(msg.angle_rad) > math.pi:
+    if abs(msg.angle_rad) > math.pi + FLOAT32_SLACK:
         return f"angle_rad {msg.angle_rad:.3f} is outside [-pi, pi]"
     if msg.max_speed_rad_s < 0:
         return f"max_speed_rad_s {msg.max_speed_rad_s} is negative"

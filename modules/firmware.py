@@ -13,7 +13,7 @@ import math
 
 from google.protobuf.message import Message
 
-from bus.catalogue import JOINT_COMMAND, JOINT_STATE, Topic
+from bus.catalogue import FLOAT32_SLACK, JOINT_COMMAND, JOINT_STATE, Topic
 from bus.proto import polybot_pb2 as pb
 from modules.config import FirmwareConfig
 from modules.hardware import SegmentHardware
@@ -46,13 +46,13 @@ class SegmentFirmware:
             self.rejected = True
             self.port.refuse(topic, f"stale epoch {msg.epoch} < {self.epoch}")
             return
-        if abs(msg.angle_rad) > limit:
+        if abs(msg.angle_rad) > limit + FLOAT32_SLACK:
             self.rejected = True
             self.port.refuse(topic, f"out-of-range angle {math.degrees(msg.angle_rad):.1f} deg "
                              f"(limit {math.degrees(limit):.1f})")
             return
         self.epoch = msg.epoch
-        self.target = msg.angle_rad
+        self.target = max(-limit, min(limit, msg.angle_rad))
         self.speed = msg.max_speed_rad_s or self.config.default_speed_rad_s
         self.rejected = False
 

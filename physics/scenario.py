@@ -172,8 +172,9 @@ class _Reader:
     def vector(self, key: str, default: Any = ...) -> tuple[float, float, float]:
         value = self.get(key, list, default)
         if len(value) != 3 or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                      for v in value):
-            raise self.error(key, f"expected 3 numbers, got {value!r}", "write e.g. [0, 0, 0]")
+                                      and math.isfinite(v) for v in value):
+            raise self.error(key, f"expected 3 finite numbers, got {value!r}",
+                             "write e.g. [0, 0, 0]")
         return (float(value[0]), float(value[1]), float(value[2]))
 
 
@@ -186,6 +187,12 @@ def load_scenario(path: str | Path) -> Scenario:
     except FileNotFoundError:
         raise ScenarioError(path, "(file)", "no such file",
                             "check the path; shipped scenarios are in scenarios/") from None
+    except OSError as err:
+        raise ScenarioError(path, "(file)", f"cannot be read ({err.strerror})",
+                            "pass a readable scenario file (TOML)") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(path, "(syntax)", "not UTF-8 text",
+                            "pass a TOML scenario file") from None
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(path, "(syntax)", f"not valid TOML ({err})",
                             "fix the TOML syntax at that line") from None

@@ -203,12 +203,6 @@ def test_decode_rejects_a_non_finite_truth_pose():
 def test_decode_accepts_joint_commands_within_a_turn(angle: float):
     msg = pb.JointCommand(target_module=2, epoch=1, angle_rad=angle, max_speed_rad_s=0.0)
     assert decode(JOINT_COMMAND, _encoded(msg)).angle_rad == pytest.approx(angle, abs=1e-6)
-
-
-@pytest.mark.xfail(strict=True, reason=(
-    "bus/catalogue.py _angle_within_turn compares the float32 angle with float64 pi: "
-    "float32(pi) = 3.1415927 > math.pi, so a command at exactly +-180 deg (allowed by "
-    "joint_limit_deg = 180 and its targets) is dropped as malformed"))
 @pytest.mark.parametrize("angle", [math.pi, -math.pi])
 def test_decode_accepts_a_joint_command_at_half_a_turn(angle: float):
     msg = pb.JointCommand(target_module=2, epoch=1, angle_rad=angle, max_speed_rad_s=0.5)

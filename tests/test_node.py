@@ -412,10 +412,6 @@ class TestSegmentFirmware:
         assert state.flags & pb.JOINT_MOVING
         assert state.header.src == MODULE
 
-    @pytest.mark.xfail(strict=True, reason=(
-        "modules/firmware.py handle(): abs(msg.angle_rad) > limit compares the float32 "
-        "command with the float64 limit; float32(radians(90)) > radians(90), so a target "
-        "exactly at joint_limit_deg (allowed by the scenario) is refused"))
     def test_accepts_a_command_exactly_at_the_joint_limit(self, rig):
         rig.command(LIMIT)
         state = rig.next_state()
