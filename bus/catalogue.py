@@ -15,9 +15,10 @@ packs by these layouts; tests check that each fits.
 
 from __future__ import annotations
 
+import functools
 import math
 import re
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum
 
@@ -197,9 +198,10 @@ def liveliness_key(robot: str, role: str, ident: int | str) -> str:
     return f"{ROOT}/{robot}/live/{role}/{ident}"
 
 
-def topic_of_key(key: str, topics: Iterable[Topic] = TOPICS) -> Topic | None:
+@functools.lru_cache(maxsize=4096)
+def topic_of_key(key: str) -> Topic | None:
     """The topic a concrete key belongs to, or None for a key outside the catalogue."""
-    for topic in topics:
+    for topic in TOPICS:
         if keyexpr_matches(topic.keyexpr(), key):
             return topic
     return None
