@@ -1,18 +1,17 @@
-"""Turn a scenario into what each module is flashed with (and its emulated hardware)."""
+"""Turn a scenario into what each module is flashed with (and its emulated hardware).
+
+The emulated clock's offset and drift come from :mod:`physics.variation`,
+the same draw the physics server uses.
+"""
 
 from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from modules.config import FirmwareConfig, HardwareConfig, ModuleConfig
 from physics.scenario import Scenario
+from physics.variation import module_hardware
 
-# "Each module has a local clock with its own offset and drift (tens of ppm)"
-# (brief, section 4). Offsets are up to one second of power-up skew.
-CLOCK_DRIFT_PPM = 50.0
-CLOCK_OFFSET_S = 1.0
 SETTLE_BAND_DEG = 0.5
 
 
@@ -24,8 +23,9 @@ def module_configs(scenario: Scenario, lockstep: bool = True) -> list[ModuleConf
             "tolerance_deg": scenario.task.tolerance_deg,
             "max_speed_deg_s": scenario.task.max_speed_deg_s}
     configs = []
+    hardware = module_hardware(scenario)
     for module_id in scenario.module_ids:
-        rng = np.random.default_rng([scenario.seed, module_id, 0xC10C])
+        hw = hardware[module_id]
         configs.append(ModuleConfig(
             FirmwareConfig(
                 robot=scenario.robot, module_id=module_id, generation=gen.name,
@@ -35,7 +35,6 @@ def module_configs(scenario: Scenario, lockstep: bool = True) -> list[ModuleConf
                 default_speed_rad_s=math.radians(scenario.task.max_speed_deg_s),
                 settle_band_rad=math.radians(SETTLE_BAND_DEG),
                 robot_module_ids=tuple(scenario.module_ids), lockstep=lockstep, task=task),
-            HardwareConfig(clock_offset_s=float(rng.uniform(0, CLOCK_OFFSET_S)),
-                           clock_drift_ppm=float(rng.uniform(-CLOCK_DRIFT_PPM, CLOCK_DRIFT_PPM))),
+            HardwareConfig(clock_offset_s=hw.clock_offset_s, clock_drift_ppm=hw.clock_drift_ppm),
         ))
     return configs

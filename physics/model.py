@@ -20,6 +20,7 @@ import mujoco
 import numpy as np
 
 from physics.scenario import Chain, Scenario
+from physics.variation import connection_slop
 
 ARMATURE = 0.01        # kg m^2: rotor inertia reflected through the gearbox (assumed)
 JOINT_DAMPING = 0.5    # N m s/rad: gearbox friction and motor back-EMF (assumed)
@@ -75,7 +76,8 @@ def build_xml(scenario: Scenario) -> str:
         group = 1 << (ci % 31)
         # Geoms of one chain do not collide with each other; other chains do.
         contact = f'contype="{group}" conaffinity="{ALL_GROUPS ^ group}"'
-        parts.append(_chain_xml(chain, ci, L, W, H, P, plate_t, half_mass, limit, contact))
+        slops = [connection_slop(scenario, ci, i) for i in range(len(chain.links))]
+        parts.append(_chain_xml(chain, slops, L, W, H, P, plate_t, half_mass, limit, contact))
         for seg in chain.segments:
             m = seg.module_id
             actuators.append(
@@ -109,7 +111,14 @@ def build_xml(scenario: Scenario) -> str:
 """
 
 
-def _chain_xml(chain: Chain, ci: int, L: float, W: float, H: float, P: float, t: float,
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+
+
+def _chain_xml(chain: Chain, slops: list, L: float, W: float, H: float, P: float, t: float,
                half_mass: float, limit: float, contact: str) -> str:
     roll, pitch, yaw = (math.radians(v) for v in chain.base_rpy_deg)
     quat = rpy_quat(roll, pitch, yaw)
@@ -123,12 +132,18 @@ def _chain_xml(chain: Chain, ci: int, L: float, W: float, H: float, P: float, t:
     node_count = 0
     for i, link in enumerate(chain.links):
         alpha = math.radians(link.alpha_deg)
-        q = (math.cos(alpha / 2), math.sin(alpha / 2), 0.0, 0.0)
-        pos = "0 0 0" if i == 0 else f"{L if chain.links[i - 1].kind == 'node' else L / 2} 0 0"
+        q_alpha = np.array([math.cos(alpha / 2), math.sin(alpha / 2), 0.0, 0.0])
+        along = 0.0 if i == 0 else (L if chain.links[i - 1].kind == "node" else L / 2)
+        if i == 0:  # bolted to its fixed frame: no slop
+            q, pos = _fmt(q_alpha), "0 0 0"
+        else:       # the interface plates' mechanical slop (physics/variation.py)
+            slop = slops[i]
+            q = _fmt(_quat_mul(q_alpha, rpy_quat(*slop.rpy_rad)))
+            pos = _fmt((along + slop.offset_m[0], slop.offset_m[1], slop.offset_m[2]))
         if link.kind == "node":
             node_count += 1
             body.append(
-                f'<body name="{chain.name}_node{node_count}" pos="{pos}" quat="{_fmt(q)}">'
+                f'<body name="{chain.name}_node{node_count}" pos="{pos}" quat="{q}">'
                 f'<inertial pos="{L / 2} 0 0" mass="{half_mass}" diaginertia="1e-4 1e-4 1e-4"/>'
                 f'<geom type="box" size="{L / 2} {L / 2} {L / 2}" pos="{L / 2} 0 0" '
                 f'material="node" {contact}/>'
@@ -138,7 +153,7 @@ def _chain_xml(chain: Chain, ci: int, L: float, W: float, H: float, P: float, t:
         m = link.module_id
         # Half A: plate A at x = 0, facing back along -x.
         body.append(
-            f'<body name="m{m}_a" pos="{pos}" quat="{_fmt(q)}">'
+            f'<body name="m{m}_a" pos="{pos}" quat="{q}">'
             f'<inertial pos="{L / 4} 0 0" mass="{half_mass}" '
             f'diaginertia="{_box_inertia(half_mass, L / 2, W, H)}"/>'
             f'<geom type="box" size="{L / 4 - t / 2} {W / 2} {H / 2}" pos="{L / 4 + t / 2} 0 0" '

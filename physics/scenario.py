@@ -79,6 +79,26 @@ class TimeSettings:
 
 
 @dataclass(frozen=True)
+class ErrorSettings:
+    """How far the emulated hardware departs from nominal; per-part values are seeded draws.
+
+    The paper names the sources ("inaccuracies in angle measurement ... and
+    mechanical slop at the interface plates", section III) but gives no
+    figures: the defaults are assumed, chosen so that a 24-segment planar
+    chain's end error stays inside the medium phase's 30 mm acquisition
+    region, as the paper reports.
+    """
+
+    encoder_bias_deg: float = 0.2     # std of each joint's calibration bias
+    backlash_deg: float = 0.3         # total gearbox play of each joint
+    slop_deg: float = 0.15            # std of each connection's misalignment (roll, pitch, yaw)
+    slop_mm: float = 0.1              # std of each connection's offset
+    clock_drift_ppm: float = 50.0     # local oscillators drift uniformly within +- this
+    clock_offset_s: float = 1.0       # power-up skew, uniform in [0, this)
+    ir_variation: float = 1.0         # scale of IR part-to-part variation (1 = default)
+
+
+@dataclass(frozen=True)
 class Task:
     """What the coordinator is asked to do. ``scripted_motion``: move joints to targets."""
 
@@ -100,6 +120,7 @@ class Scenario:
     chains: tuple[Chain, ...]
     time: TimeSettings
     task: Task
+    errors: ErrorSettings = ErrorSettings()
 
     @property
     def module_ids(self) -> list[int]:
@@ -123,11 +144,12 @@ class Scenario:
 
 # ------------------------------------------------------------------ loading
 _TOP_KEYS = {"robot", "generation", "planar", "seed", "description", "joint_limit_deg",
-             "time", "chain", "task"}
+             "time", "chain", "task", "errors"}
 _CHAIN_KEYS = {"name", "base_position_mm", "base_rpy_deg", "links", "alpha_deg", "joint_deg",
                "module_ids"}
 _TIME_KEYS = {f for f in TimeSettings.__dataclass_fields__}
 _TASK_KEYS = {f for f in Task.__dataclass_fields__}
+_ERROR_KEYS = {f for f in ErrorSettings.__dataclass_fields__}
 TASK_KINDS = ("scripted_motion",)
 
 
@@ -245,7 +267,9 @@ def parse_scenario(raw: dict[str, Any], path: str = "<scenario>") -> Scenario:
     _check_bases(path, chains, generation)
 
     task = _parse_task(path, top.get("task", dict, {}), ids, joint_limit)
+    errors = _parse_errors(path, top.get("errors", dict, {}))
     return Scenario(path=path, robot=robot, generation=generation, planar=planar, seed=seed,
+                    errors=errors,
                     description=top.get("description", str, ""), joint_limit_deg=joint_limit,
                     chains=tuple(chains), time=time, task=task)
 
@@ -337,6 +361,18 @@ def _check_bases(path: str, chains: list[Chain], gen: Generation) -> None:
                     f"base of {b.name!r} is {d * 1000:.0f} mm from the base of {a.name!r}, "
                     f"closer than one module ({gen.length * 1000:.0f} mm): the bases overlap",
                     "move the bases apart")
+
+
+def _parse_errors(path: str, table: dict[str, Any]) -> ErrorSettings:
+    r = _Reader(path, table, "errors.", _ERROR_KEYS)
+    values = {}
+    for key in _ERROR_KEYS:
+        value = r.number(key, getattr(ErrorSettings, key))
+        if value < 0:
+            raise r.error(key, f"must not be negative, got {value:g}",
+                          "use 0 for a perfect part, or a positive spread")
+        values[key] = value
+    return ErrorSettings(**values)
 
 
 def _parse_task(path: str, table: dict[str, Any], ids: list[int], joint_limit: float) -> Task:

@@ -26,6 +26,7 @@ from bus.node import Node
 from bus.proto import polybot_pb2 as pb
 from physics.model import build_model
 from physics.scenario import Scenario
+from physics.variation import module_hardware
 
 log = logging.getLogger("polybot.physics")
 
@@ -48,11 +49,17 @@ class PhysicsServer:
         self.index = self.built.index
         gen = scenario.generation
         self.counts_per_rad = gen.encoder_counts_per_rev / (2 * math.pi)
+        self.hardware = module_hardware(scenario)
+        # Gearbox backlash: the encoder sits on the motor (hall sensors), the
+        # output follows the motor through a dead band of +-backlash/2.
+        self.motor: dict[int, float] = {}
+        self.output_target: dict[int, float] = {}
         for chain in scenario.chains:
             for seg in chain.segments:
                 q = math.radians(seg.joint_deg)
                 self.data.qpos[self.index.joint_qpos[seg.module_id]] = q
                 self.data.ctrl[self.index.actuator[seg.module_id]] = q
+                self.motor[seg.module_id] = self.output_target[seg.module_id] = q
         mujoco.mj_forward(self.model, self.data)
 
         self.expected = set(scenario.module_ids)
@@ -151,8 +158,10 @@ class PhysicsServer:
     def _publish_senses(self) -> None:
         for module in sorted(self.live):
             q = self.data.qpos[self.index.joint_qpos[module]]
+            motor = q + self.motor[module] - self.output_target[module]
+            sensed = motor + self.hardware[module].encoder_bias_rad
             self.node.publish(SENSE, pb.Sense(
-                tick=self.tick, encoder_counts=int(round(q * self.counts_per_rad)),
+                tick=self.tick, encoder_counts=int(round(sensed * self.counts_per_rad)),
                 period_ns=self.period_ns), module=module)
 
     def _apply_drives(self) -> None:
@@ -161,7 +170,13 @@ class PhysicsServer:
         for module in sorted(source):
             drive = source[module]
             act = self.index.actuator[module]
-            self.data.ctrl[act] = drive.setpoint_rad
+            # The drive board's servo closes on the (biased) encoder.
+            motor = drive.setpoint_rad - self.hardware[module].encoder_bias_rad
+            half = self.hardware[module].backlash_rad / 2
+            out = self.output_target[module]
+            out = min(max(out, motor - half), motor + half)
+            self.motor[module], self.output_target[module] = motor, out
+            self.data.ctrl[act] = out
             limit = min(drive.torque_limit_nm, torque_max)
             self.model.actuator_forcerange[act] = (-limit, limit)
 

@@ -21,9 +21,14 @@ from physics.scenario import parse_scenario
 from physics.server import PhysicsServer
 
 
-def scenario(links: list[str], alphas: list[int] | None = None, planar: bool = False, **time):
+PERFECT = {"encoder_bias_deg": 0, "backlash_deg": 0, "slop_deg": 0, "slop_mm": 0}
+
+
+def scenario(links: list[str], alphas: list[int] | None = None, planar: bool = False,
+             errors: dict | None = None, seed: int = 0, **time):
     n_seg = links.count("segment")
-    raw = {"robot": "t", "generation": "G2", "planar": planar,
+    raw = {"robot": "t", "generation": "G2", "planar": planar, "seed": seed,
+           "errors": PERFECT if errors is None else errors,
            "time": {"max_duration_s": 1.0, **time},
            "chain": [{"name": "c", "links": links, "alpha_deg": alphas or [0] * (len(links) - 1),
                       "joint_deg": [0.0] * n_seg}]}
@@ -75,6 +80,21 @@ def test_plate_sites_face_outwards_at_the_chain_ends() -> None:
     assert data.site_xpos[b] == pytest.approx([3 * L, 0, 0], abs=1e-9)
     assert data.site_xmat[a].reshape(3, 3)[:, 0] == pytest.approx([-1, 0, 0], abs=1e-9)
     assert data.site_xmat[b].reshape(3, 3)[:, 0] == pytest.approx([1, 0, 0], abs=1e-9)
+
+
+def test_interface_slop_is_seeded_small_and_keeps_a_planar_robot_planar() -> None:
+    straight = [np.linalg.norm(a) for a, _ in hinge_positions(scenario(["segment"] * 6))]
+    first = hinge_positions(scenario(["segment"] * 6, errors={}, seed=1))
+    again = hinge_positions(scenario(["segment"] * 6, errors={}, seed=1))
+    other = hinge_positions(scenario(["segment"] * 6, errors={}, seed=2))
+    assert all(np.array_equal(a[0], b[0]) for a, b in zip(first, again))
+    assert not all(np.array_equal(a[0], b[0]) for a, b in zip(first, other))
+    tip_error = np.linalg.norm(first[-1][0] - np.array([straight[-1], 0, 0]))
+    assert 1e-5 < tip_error < 0.01, "slop moves the tip, by millimetres"
+    planar = hinge_positions(scenario(["segment"] * 6, planar=True, errors={}, seed=1))
+    for anchor, axis in planar:
+        assert anchor[2] == pytest.approx(0.0, abs=1e-12)
+        assert abs(axis[2]) == pytest.approx(1.0, abs=1e-12)
 
 
 class FakeModule:
@@ -228,6 +248,59 @@ def test_encoder_counts_follow_the_joint() -> None:
         cpr = sc.generation.encoder_counts_per_rev
         assert senses[-1].encoder_counts == pytest.approx(0.5 * cpr / (2 * math.pi), abs=20)
         assert senses[0].encoder_counts == 0 and mod.ticks[0] == 0
+    finally:
+        for n in nodes:
+            n.close()
+
+
+@pytest.mark.parametrize("planar", [True, False])
+def test_a_24_segment_g2_chain_holds_itself_only_when_planar(planar: bool) -> None:
+    """Paper III-D: "the torque limits in the G2 modules would not support a chain
+    that long in the non-planar case". Non-planar here: hinge axes horizontal."""
+    raw = {"robot": "t", "generation": "G2", "planar": planar, "errors": PERFECT,
+           "time": {"max_duration_s": 3.0},
+           "chain": [{"name": "c", "links": ["segment"] * 24,
+                      "base_rpy_deg": [0, 0, 0] if planar else [90, 0, 0]}]}
+    sc = parse_scenario(raw)
+    channel = uuid.uuid4().hex
+    nodes = [Node(open_transport("local", channel=channel), "t", i) for i in range(25)]
+    try:
+        for m in range(1, 25):
+            FakeModule(nodes[m], m, 0.0)
+        server = PhysicsServer(nodes[0], sc, "lockstep")
+        tip = server.index.plate_sites[(24, 1)]
+        start = server.data.site_xpos[tip].copy()
+        server.run()
+        moved = np.linalg.norm(server.data.site_xpos[tip] - start)
+        torques = [abs(server.data.actuator_force[server.index.actuator[m]]) for m in range(1, 25)]
+        if planar:
+            assert moved < 0.002, f"the planar chain moved its tip {moved * 1000:.1f} mm"
+        else:
+            assert moved > 0.3, f"the tip only sagged {moved * 1000:.0f} mm"
+            assert max(torques) == pytest.approx(sc.generation.torque_limit, rel=1e-6)
+    finally:
+        for n in nodes:
+            n.close()
+
+
+def test_backlash_and_encoder_bias_make_the_encoder_disagree_with_the_joint() -> None:
+    errors = {"encoder_bias_deg": 0.5, "backlash_deg": 1.0, "slop_deg": 0, "slop_mm": 0}
+    sc = scenario(["segment"], planar=True, errors=errors, seed=3)
+    channel = uuid.uuid4().hex
+    nodes = [Node(open_transport("local", channel=channel), "t", i) for i in range(2)]
+    senses: list[pb.Sense] = []
+    try:
+        FakeModule(nodes[1], 1, 0.3)
+        nodes[1].subscribe(SENSE, lambda m, k: senses.append(m))
+        server = PhysicsServer(nodes[0], sc, "lockstep")
+        server.run()
+        hw = server.hardware[1]
+        cpr = sc.generation.encoder_counts_per_rev
+        sensed = senses[-1].encoder_counts * 2 * math.pi / cpr
+        true = server.data.qpos[server.index.joint_qpos[1]]
+        assert sensed == pytest.approx(0.3, abs=2 * math.pi / cpr)   # the servo closes on it
+        # approached from below: the output trails the motor by half the play
+        assert true == pytest.approx(0.3 - hw.encoder_bias_rad - hw.backlash_rad / 2, abs=2e-3)
     finally:
         for n in nodes:
             n.close()
