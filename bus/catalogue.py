@@ -65,10 +65,17 @@ class CanLayout:
     code: int
     id_fields: tuple[str, ...]
     data: tuple[CanField, ...]
+    repeated: CanField | None = None   # a repeated field, streamed ``per_frame`` items a frame
+    per_frame: int = 0
 
     @property
     def data_bits(self) -> int:
-        return sum(f.bits for f in self.data)
+        extra = self.repeated.bits * self.per_frame if self.repeated else 0
+        return sum(f.bits for f in self.data) + extra
+
+    def frames(self, items: int = 0) -> int:
+        """Frames one message takes (a ``frame`` index in ``data`` numbers them)."""
+        return max(1, -(-items // self.per_frame)) if self.repeated else 1
 
 
 Validator = Callable[[Message], str | None]
@@ -175,6 +182,36 @@ MISSION = Topic(
         CanField("seq", 16),
     )),
 )
+SLOT_ASSIGN = Topic(
+    "slot_assign", Plane.BUS, "slot_assign/{module}", pb.SlotAssign, None,
+    CanLayout(0x30, ("src", "target_module"), (
+        CanField("epoch", 16),
+        CanField("face", 8),
+        CanField("slot", 8),
+        CanField("n_slots", 8),
+        CanField("slot_us", 16),   # up to 65 ms
+        CanField("seq", 8),
+    )),
+)
+SLOT_SYNC = Topic(
+    "slot_sync", Plane.BUS, "slot_sync", pb.SlotSync, None,
+    CanLayout(0x04, ("src",), (     # high priority: a low code wins CAN arbitration
+        CanField("epoch", 16),
+        CanField("phase_us", 32),
+        CanField("seq", 16),
+    )),
+)
+IR_SAMPLES = Topic(
+    "ir", Plane.BUS, "ir/{module}", pb.IrSampleSet, None,
+    CanLayout(0x40, ("src",), (
+        CanField("frame", 3),       # index of this frame in the message
+        CanField("face", 1),
+        CanField("slot", 4),
+        CanField("cycle", 4),       # wraps; enough to pair the two plates' sets
+        CanField("n_detectors", 3),
+        CanField("overlap", 1),
+    ), repeated=CanField("values", 12), per_frame=4),   # 16 values: 4 frames
+)
 SENSE = Topic("sense", Plane.HW, "{module}/sense", pb.Sense)
 DRIVE = Topic(
     "drive", Plane.HW, "{module}/drive", pb.Drive,
@@ -185,7 +222,8 @@ SIM_CONTROL = Topic("sim_control", Plane.SIM, "control", pb.SimControl)
 TRUTH = Topic("truth", Plane.TRUTH, "state", pb.Truth, _truth_finite)
 
 TOPICS: tuple[Topic, ...] = (
-    JOINT_STATE, JOINT_COMMAND, MISSION, SENSE, DRIVE, SIM_STATUS, SIM_CONTROL, TRUTH,
+    JOINT_STATE, JOINT_COMMAND, MISSION, SLOT_ASSIGN, SLOT_SYNC, IR_SAMPLES,
+    SENSE, DRIVE, SIM_STATUS, SIM_CONTROL, TRUTH,
 )
 
 

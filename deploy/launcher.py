@@ -96,9 +96,13 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
     flash.mkdir(exist_ok=True)
     endpoint = loopback_endpoint(free_port())
     router = open_transport("zenoh", settings=ZenohSettings(mode="router", listen=(endpoint,)))
-    node = Node(router, scenario.robot, 0, inline=True, name="supervisor")
+    client = ZenohSettings(mode="client", connect=(endpoint,))
+    # The supervisor joins as a client like everyone else: all it hears then
+    # comes over one FIFO link, in causal order (docs/architecture.md, Time).
+    node = Node(open_transport("zenoh", settings=client), scenario.robot, 0, inline=True,
+                name="supervisor")
     supervisor = Supervisor(node, scenario, progress)
-    child_zenoh = ZenohSettings(mode="client", connect=(endpoint,)).to_args()
+    child_zenoh = client.to_args()
 
     interrupted = threading.Event()
     previous = signal.getsignal(signal.SIGINT)
@@ -121,7 +125,7 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
                                    ["modules.process", "--flash", str(path), *child_zenoh], logs))
         physics = _spawn("physics", None,
                          ["physics.process", scenario_path or scenario.path, "--seed",
-                          str(scenario.seed), "--mode", mode,
+                          str(scenario.seed), "--mode", mode, "--expect-supervisor",
                           *(["--expect-recorder"] if record else []), *child_zenoh],
                          logs)
         children.append(physics)
@@ -156,6 +160,7 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
             signal.signal(signal.SIGINT, previous)
         progress.done()
         node.close()
+        router.close()
     wall = time.monotonic() - wall0
     leaked = [c for c in children if c.popen.poll() is None]
     if leaked:

@@ -43,7 +43,8 @@ def run_local(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
     recorder = RecorderRuntime(node(0, "recorder"), out_dir / "log.mcap") if record else None
     modules = [ModuleRuntime(node(c.firmware.module_id, f"module {c.firmware.module_id}"), c)
                for c in module_configs(scenario, lockstep=mode == "lockstep")]
-    physics = PhysicsServer(node(0, "physics"), scenario, mode, expect_recorder=record)
+    physics = PhysicsServer(node(0, "physics"), scenario, mode, expect_recorder=record,
+                            expect_supervisor=True)
 
     previous = signal.getsignal(signal.SIGINT)
     interrupted = []

@@ -90,6 +90,13 @@ class Supervisor:
         if self.first_truth is None:
             self.first_truth = msg
         self.last_truth = msg
+        # Truth is the physics server's heartbeat: everything the robot sent
+        # before it has reached this supervisor (one router, FIFO links), so
+        # any stop request it caused is already out. Say so.
+        period_ns = int(round(self.scenario.time.control_period_ms * 1e6))
+        self.node.stamp_ns = msg.header.stamp_ns
+        self.node.publish(SIM_CONTROL, pb.SimControl(command=pb.SIM_ACK,
+                                                     tick=msg.header.stamp_ns // period_ns))
 
     def request_stop(self, reason: str) -> None:
         """Stop now (Ctrl-C, a dead child): the physics server ends at its next tick."""

@@ -11,7 +11,7 @@ from bus.catalogue import DRIVE
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
 from modules.config import HardwareConfig
-from modules.hardware import Clock, Joint, SegmentHardware
+from modules.hardware import Clock, IrHardware, Joint, SegmentHardware
 
 
 class EmulatedClock(Clock):
@@ -24,6 +24,10 @@ class EmulatedClock(Clock):
 
     def now(self) -> float:
         return self.offset_s + self.rate * self.sim_s
+
+    def local_ns_at(self, sim_ns: int) -> int:
+        """What this clock read at sim time ``sim_ns`` (the CAN controller's rx stamp)."""
+        return int(round(self.offset_s * 1e9 + self.rate * sim_ns))
 
 
 class EmulatedJoint(Joint):
@@ -45,12 +49,31 @@ class EmulatedJoint(Joint):
         self.setpoint_rad, self.torque_limit_nm, self.driven = setpoint_rad, torque_limit_nm, True
 
 
+class EmulatedIr(IrHardware):
+    def __init__(self) -> None:
+        self.pulses: list[pb.EmitterPulse] = []
+        self.requests: list[pb.SampleRequest] = []
+        self.returned: list[tuple[int, int]] = []
+
+    def pulse(self, face: int, emitter: int, on_local_ns: int, off_local_ns: int) -> None:
+        self.pulses.append(pb.EmitterPulse(face=face, emitter=emitter, on_local_ns=on_local_ns,
+                                           off_local_ns=off_local_ns))
+
+    def sample(self, request_id: int, face: int, detector: int, at_local_ns: int) -> None:
+        self.requests.append(pb.SampleRequest(id=request_id, face=face, detector=detector,
+                                              at_local_ns=at_local_ns))
+
+    def levels(self) -> list[tuple[int, int]]:
+        return self.returned
+
+
 class EmulatedSegment(SegmentHardware):
     def __init__(self, node: Node, module_id: int, counts_per_rev: int,
                  config: HardwareConfig) -> None:
         self.node, self.module_id = node, module_id
         self.joint = EmulatedJoint(counts_per_rev)
         self.clock = EmulatedClock(config)
+        self.ir = EmulatedIr()
         self.tick = 0
 
     def load(self, sense: pb.Sense) -> None:
@@ -58,10 +81,13 @@ class EmulatedSegment(SegmentHardware):
         self.tick = sense.tick
         self.clock.sim_s = sense.header.stamp_ns / 1e9
         self.joint.counts = sense.encoder_counts
+        self.ir.returned = [(p.id, p.counts) for p in sense.photo]
 
     def flush(self) -> None:
         """Send the motor drive for this tick (last, after the module's bus traffic)."""
         j = self.joint
         self.node.publish(DRIVE, pb.Drive(tick=self.tick, setpoint_rad=j.setpoint_rad,
-                                          torque_limit_nm=j.torque_limit_nm),
+                                          torque_limit_nm=j.torque_limit_nm,
+                                          pulses=self.ir.pulses, samples=self.ir.requests),
                           module=self.module_id)
+        self.ir.pulses, self.ir.requests = [], []

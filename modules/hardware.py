@@ -36,8 +36,29 @@ class Clock(ABC):
         """Local time in seconds."""
 
 
+class IrHardware(ABC):
+    """The faces' IR parts: emitters lit on a schedule, detectors sampled at set times.
+
+    Times are the module's local clock, in nanoseconds. A level requested
+    during one control tick is returned at the start of the next.
+    """
+
+    @abstractmethod
+    def pulse(self, face: int, emitter: int, on_local_ns: int, off_local_ns: int) -> None:
+        """Light ``emitter`` of ``face`` from ``on`` to ``off``."""
+
+    @abstractmethod
+    def sample(self, request_id: int, face: int, detector: int, at_local_ns: int) -> None:
+        """Read ``detector`` of ``face`` (10-bit ADC) at ``at``."""
+
+    @abstractmethod
+    def levels(self) -> list[tuple[int, int]]:
+        """(request id, ADC counts) of the samples taken since the last tick."""
+
+
 class SegmentHardware(ABC):
     """Everything one segment's firmware may touch."""
 
     joint: Joint
     clock: Clock
+    ir: IrHardware

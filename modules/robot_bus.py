@@ -9,6 +9,8 @@ operating system happened to deliver them.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from google.protobuf.message import Message
 
 from bus.catalogue import Topic
@@ -16,9 +18,11 @@ from bus.node import Node
 
 
 class RobotBusPort:
-    def __init__(self, node: Node, lockstep: bool) -> None:
+    def __init__(self, node: Node, lockstep: bool,
+                 rx_stamp: Callable[[int], int] | None = None) -> None:
         self.node = node
         self.lockstep = lockstep
+        self._rx_stamp = rx_stamp or (lambda bus_ns: bus_ns)
         self._pending: list[tuple[int, int, int, Topic, Message]] = []
 
     def listen(self, topic: Topic, keyexpr: str | None = None) -> None:
@@ -38,6 +42,10 @@ class RobotBusPort:
             ready, self._pending = self._pending, []
         ready.sort(key=lambda p: (p[0], p[1], p[3].name, p[2]))
         return [(p[3], p[4]) for p in ready]
+
+    def rx_local_ns(self, msg: Message) -> int:
+        """When the frame was on the bus, by this module's clock (the controller's rx stamp)."""
+        return self._rx_stamp(msg.header.stamp_ns)
 
     def send(self, topic: Topic, msg: Message, **ids: int | str) -> None:
         self.node.publish(topic, msg, **ids)

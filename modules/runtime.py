@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 
-from bus.catalogue import JOINT_COMMAND, SENSE, SIM_STATUS, liveliness_key
+from bus.catalogue import JOINT_COMMAND, SENSE, SIM_STATUS, SLOT_ASSIGN, SLOT_SYNC, liveliness_key
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
 from coordinator.election import elect
@@ -12,6 +12,7 @@ from coordinator.role import CoordinatorRole
 from modules.config import ModuleConfig
 from modules.emulated import EmulatedSegment
 from modules.firmware import SegmentFirmware
+from modules.ir import IrDriver
 from modules.robot_bus import RobotBusPort
 
 log = logging.getLogger("polybot.module")
@@ -25,14 +26,19 @@ class ModuleRuntime:
         self.node, self.config = node, config
         self.module_id = fw.module_id
         self.hw = EmulatedSegment(node, fw.module_id, fw.encoder_counts_per_rev, config.hardware)
-        self.port = RobotBusPort(node, fw.lockstep)
+        self.port = RobotBusPort(node, fw.lockstep, self.hw.clock.local_ns_at)
         self.firmware = SegmentFirmware(fw, self.hw, self.port)
+        self.ir = IrDriver(fw.module_id, fw.generation, self.port)
+        self._window_end_ns: int | None = None
+        self._last_local_ns: int | None = None
         self.election = elect(fw.robot_module_ids)
         self.coordinator = (CoordinatorRole(fw, self.election, self.port)
                             if self.election.leader == fw.module_id else None)
         self.finished = False
         self.ticks = 0
         self.port.listen(JOINT_COMMAND, JOINT_COMMAND.key(fw.robot, module=fw.module_id))
+        self.port.listen(SLOT_ASSIGN)   # every face's slot: who emits when
+        self.port.listen(SLOT_SYNC)
         node.subscribe(SIM_STATUS, self._on_status)
         node.subscribe(SENSE, self._on_sense, SENSE.key(fw.robot, module=fw.module_id))
         # Declared last: whoever sees the token can count on the subscriptions.
@@ -41,12 +47,26 @@ class ModuleRuntime:
     def _on_sense(self, sense: pb.Sense, key: str) -> None:
         self.node.stamp_ns = sense.header.stamp_ns
         self.hw.load(sense)
+        self.ir.receive(self.hw.ir.levels())
         messages = self.port.receive(sense.header.stamp_ns)
+        for topic, msg in messages:
+            if topic is SLOT_ASSIGN or topic is SLOT_SYNC:
+                self.ir.handle(topic, msg, self.port.rx_local_ns(msg))
         self.firmware.tick(messages)
         if self.coordinator is not None:
             self.coordinator.tick(self.hw.clock.now(), messages)
+        self._plan_ir(sense.period_ns)
         self.hw.flush()
         self.ticks += 1
+
+    def _plan_ir(self, period_ns: int) -> None:
+        """Plan the IR of the coming tick: from where the last window ended to one tick on."""
+        now = int(round(self.hw.clock.now() * 1e9))
+        tick_local = now - self._last_local_ns if self._last_local_ns is not None else period_ns
+        start = self._window_end_ns if self._window_end_ns is not None else now
+        end = now + tick_local
+        self.ir.plan(start, end, self.hw.ir)
+        self._window_end_ns, self._last_local_ns = end, now
 
     def _on_status(self, status: pb.SimStatus, key: str) -> None:
         if status.state == pb.SIM_FINISHED:

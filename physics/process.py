@@ -21,6 +21,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=None)
     parser.add_argument("--mode", choices=MODES, default="lockstep")
     parser.add_argument("--expect-recorder", action="store_true")
+    parser.add_argument("--expect-supervisor", action="store_true",
+                        help="lockstep: stay within settle_s of the supervisor's acknowledgements")
     add_zenoh_args(parser)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
@@ -32,7 +34,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     node = Node(transport, scenario.robot, 0, inline=True, name="physics")
     try:
-        server = PhysicsServer(node, scenario, args.mode, expect_recorder=args.expect_recorder)
+        server = PhysicsServer(node, scenario, args.mode, expect_recorder=args.expect_recorder,
+                               expect_supervisor=args.expect_supervisor)
 
         def on_signal(signum: int, frame: object) -> None:
             server.abort.set()

@@ -284,6 +284,10 @@ def _parse_time(path: str, table: dict[str, Any]) -> TimeSettings:
                       f"{settings.control_period_ms:g} ms is not a whole multiple of "
                       f"physics_timestep_ms {settings.physics_timestep_ms:g}",
                       "choose a control period that is a multiple of the physics timestep")
+    if settings.settle_s * 1000 < settings.truth_period_ms:
+        raise r.error("settle_s", f"{settings.settle_s:g} s is shorter than truth_period_ms "
+                      f"{settings.truth_period_ms:g}: the end of a lockstep run would depend on "
+                      "timing", "make settle_s at least one truth period")
     if settings.physics_timestep_ms > 5:
         raise r.error("physics_timestep_ms", f"{settings.physics_timestep_ms:g} ms is too coarse "
                       "for stable joints", "use at most 5 ms")

@@ -38,7 +38,8 @@ class PhysicsServer:
     """One simulated world for one robot."""
 
     def __init__(self, node: Node, scenario: Scenario, mode: str = "lockstep",
-                 *, expect_recorder: bool = False, barrier_timeout_s: float = 20.0,
+                 *, expect_recorder: bool = False, expect_supervisor: bool = False,
+                 barrier_timeout_s: float = 20.0,
                  start_timeout_s: float = 60.0) -> None:
         if mode not in MODES:
             raise RunError(f"unknown mode {mode!r}; use one of: {', '.join(MODES)}")
@@ -64,6 +65,14 @@ class PhysicsServer:
 
         self.expected = set(scenario.module_ids)
         self.expect_recorder = expect_recorder
+        self.expect_supervisor = expect_supervisor
+        # In lockstep the physics server runs at most `ack_lag` ticks ahead of
+        # the supervisor's last ACK, so that a stop stamped `settle_s` after
+        # the mission's end always arrives in time: the run then ends at the
+        # same tick however the OS schedules the supervisor.
+        self.ack_lag = max(1, int(scenario.time.settle_s * 1000 // scenario.time.control_period_ms))
+        self.acked_tick = -1
+        self.supervisor_live = False
         self.barrier_timeout_s = barrier_timeout_s
         self.start_timeout_s = start_timeout_s
         self.period_ns = int(round(scenario.time.control_period_ms * 1e6))
@@ -103,6 +112,11 @@ class PhysicsServer:
                 self._cond.notify_all()
 
     def _on_control(self, msg: pb.SimControl, key: str) -> None:
+        if msg.command == pb.SIM_ACK:
+            with self._cond:
+                self.acked_tick = max(self.acked_tick, msg.tick)
+                self._cond.notify_all()
+            return
         if msg.command != pb.SIM_STOP:
             return
         with self._cond:
@@ -128,6 +142,8 @@ class PhysicsServer:
                                     "setpoint", ident, self.tick)
             elif role == "recorder":
                 self.recorder_live = alive
+            elif role == "supervisor":
+                self.supervisor_live = alive
             self._cond.notify_all()
 
     # -- outputs --------------------------------------------------------------
@@ -184,7 +200,8 @@ class PhysicsServer:
     def wait_for_participants(self) -> None:
         deadline = time.monotonic() + self.start_timeout_s
         with self._cond:
-            while not (self.live >= self.expected and (self.recorder_live or not self.expect_recorder)):
+            while not (self.live >= self.expected and (self.recorder_live or not self.expect_recorder)
+                       and (self.supervisor_live or not self.expect_supervisor)):
                 left = deadline - time.monotonic()
                 if left <= 0:
                     missing = sorted(self.expected - self.live)
@@ -200,6 +217,19 @@ class PhysicsServer:
                         self._cond.acquire()
                 if self.abort.is_set():
                     raise RunError("interrupted while waiting for modules")
+                self._cond.wait(timeout=min(left, 0.1))
+
+    def _wait_supervisor(self) -> None:
+        """Lockstep: stay within ``ack_lag`` ticks of the supervisor's last ACK."""
+        deadline = time.monotonic() + self.barrier_timeout_s
+        with self._cond:
+            while self.supervisor_live and self.tick - self.acked_tick > self.ack_lag:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise RunError(f"the supervisor did not acknowledge tick "
+                                   f"{self.tick - self.ack_lag} within {self.barrier_timeout_s:.0f} s")
+                if self.abort.is_set():
+                    return
                 self._cond.wait(timeout=min(left, 0.1))
 
     def _wait_barrier(self) -> None:
@@ -238,6 +268,8 @@ class PhysicsServer:
         self._publish_truth()
         while True:
             self.node.stamp_ns = self.tick * self.period_ns
+            if self.mode == "lockstep" and self.expect_supervisor:
+                self._wait_supervisor()
             with self._cond:
                 self.drives = {}
             self._publish_senses()

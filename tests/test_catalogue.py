@@ -254,6 +254,23 @@ def _physical_range(topic: Topic, name: str) -> tuple[float, float]:
     """What a data field must carry, from its name and proto type."""
     if name == "seq":
         return 0, 255  # wraps; at least a byte so that gaps are visible
+    if name == "frame":
+        return 0, 4    # an IR sample set of 16 values takes 4 frames
+    if name in ("cycle", "slot"):
+        return 0, 15   # wrapping counters: enough to pair sets and name a slot
+    if name == "face":
+        return 0, 1    # plate A or B
+    if name == "n_detectors":
+        return 0, 4
+    if name == "values":
+        return 0, 1023  # the 10-bit ADC
+    if name == "phase_us":
+        return 0, 10_000_000  # a cycle of up to 10 s
+    if name == "slot_us":
+        return 0, 50_000
+    field_ = topic.message.DESCRIPTOR.fields_by_name[name]
+    if field_.type == FieldDescriptor.TYPE_BOOL:
+        return 0, 1
     field = topic.message.DESCRIPTOR.fields_by_name[name]
     if field.enum_type is not None:
         return 0, max(v.number for v in field.enum_type.values)
@@ -284,7 +301,11 @@ def test_every_robot_bus_topic_has_a_can_layout_with_a_unique_code():
 def test_can_layout_fits_one_classic_frame(topic: Topic):
     layout = topic.can
     assert layout.data_bits <= 64
-    assert layout.data_bits == sum(f.bits for f in layout.data)
+    rep = layout.repeated.bits * layout.per_frame if layout.repeated else 0
+    assert layout.data_bits == sum(f.bits for f in layout.data) + rep
+    if layout.repeated:  # streamed over frames numbered by a `frame` field
+        assert layout.per_frame > 0 and "frame" in [f.name for f in layout.data]
+        assert layout.frames(16) <= 2 ** next(f.bits for f in layout.data if f.name == "frame")
     assert all(f.bits > 0 and f.lsb > 0 for f in layout.data)
     names = [f.name for f in layout.data]
     assert len(set(names)) == len(names), names
@@ -299,9 +320,12 @@ def test_can_layout_places_every_field(topic: Topic):
     layout = topic.can
     proto_fields = {f.name for f in topic.message.DESCRIPTOR.fields} - {"header"}
     placed = set(layout.id_fields) | {f.name for f in layout.data}
+    if layout.repeated:
+        placed.add(layout.repeated.name)
+        assert topic.message.DESCRIPTOR.fields_by_name[layout.repeated.name].is_repeated
     missing = proto_fields - placed
     assert not missing, f"{topic.name}: {sorted(missing)} have no place in the CAN frame"
-    unknown = placed - proto_fields - {"src", "seq"}
+    unknown = placed - proto_fields - {"src", "seq", "frame"}
     assert not unknown, f"{topic.name}: {sorted(unknown)} are not fields of the message"
     assert "src" in layout.id_fields
     assert "src" not in {f.name for f in layout.data}
@@ -314,7 +338,8 @@ def test_can_layout_places_every_field(topic: Topic):
 
 @pytest.mark.parametrize("topic", BUS_TOPICS, ids=lambda t: t.name)
 def test_can_field_ranges_cover_the_physical_ranges(topic: Topic):
-    for f in topic.can.data:
+    fields = list(topic.can.data) + ([topic.can.repeated] if topic.can.repeated else [])
+    for f in fields:
         low, high = _physical_range(topic, f.name)
         can_low, can_high = _can_range(f)
         assert can_low <= low and high <= can_high, (

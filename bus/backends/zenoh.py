@@ -1,7 +1,9 @@
 """The Zenoh backend (zenoh-python 1.x).
 
 Publishers block on congestion instead of dropping (Zenoh's default for puts
-is to drop), because lockstep counts on every message arriving. Every
+is to drop), because lockstep counts on every message arriving. Callbacks
+run directly on the receive thread, so a session sees its samples in the
+order they came over the link. Every
 publication uses one priority, so that a single router forwards them in the
 order they were sent: lockstep reproducibility relies on that FIFO order
 (docs/architecture.md, "Time").
@@ -32,6 +34,16 @@ class _ZenohHandle(Handle):
                 entity.undeclare()
             except zenoh.ZError:
                 pass  # the session is already closed
+
+
+def _direct(fn: Any) -> zenoh.handlers.Callback:
+    """Run ``fn`` on the link's receive thread, in arrival order.
+
+    zenoh-python's default ("indirect") callbacks each get a thread of their
+    own, so two subscriptions of one session can see their samples out of
+    the order they arrived in; lockstep reproducibility needs that order.
+    """
+    return zenoh.handlers.Callback(fn, indirect=False)
 
 
 class ZenohTransport(Transport):
@@ -83,7 +95,7 @@ class ZenohTransport(Transport):
         def on_sample(sample: zenoh.Sample) -> None:
             callback(str(sample.key_expr), sample.payload.to_bytes())
 
-        handle = _ZenohHandle(self._session.declare_subscriber(keyexpr, on_sample))
+        handle = _ZenohHandle(self._session.declare_subscriber(keyexpr, _direct(on_sample)))
         self._handles.append(handle)
         return handle
 
@@ -99,7 +111,8 @@ class ZenohTransport(Transport):
         def on_sample(sample: zenoh.Sample) -> None:
             callback(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
-        sub = self._session.liveliness().declare_subscriber(keyexpr, on_sample, history=True)
+        sub = self._session.liveliness().declare_subscriber(keyexpr, _direct(on_sample),
+                                                            history=True)
         handle = _ZenohHandle(sub)
         self._handles.append(handle)
         return handle

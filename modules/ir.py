@@ -1,0 +1,166 @@
+"""The IR driver of a segment's firmware: emitter time slots and detector sampling.
+
+Every face that has a slot lights its four emitters one by one inside that
+slot, timed by the module's own clock; during every other face's slot it
+samples its detectors, once in the dark gap before each emitter (ambient)
+and once while that emitter is lit. An exchange's readings, ambient
+subtracted, go out as one :data:`~bus.catalogue.IR_SAMPLES` message (paper,
+III-B and Fig. 5).
+
+A slot is four sub-slots, one per emitter; each sub-slot begins dark
+(``DARK_FRACTION`` of it) and then lights its emitter. Without the
+coordinator's periodic :data:`~bus.catalogue.SLOT_SYNC`, the modules' clocks
+drift apart, slots slide into each other and light turns up in dark gaps:
+the exchange is flagged ``overlap``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from google.protobuf.message import Message
+
+from bus.catalogue import IR_SAMPLES, SLOT_ASSIGN, SLOT_SYNC, Topic
+from bus.proto import polybot_pb2 as pb
+from modules.hardware import IrHardware
+from modules.robot_bus import RobotBusPort
+
+EMITTERS = 4
+DETECTORS = {"G2": 2, "G3": 4}   # paper III-B (two receivers), IV-B (four detectors)
+DARK_FRACTION = 0.25             # of each sub-slot: the gap that ambient samples use
+OVERLAP_COUNTS = 12              # a dark sample this far above the exchange's darkest: overlap
+
+
+@dataclass
+class _Exchange:
+    """Samples of one receiving face during one other face's slot in one cycle."""
+
+    face: int
+    slot: int
+    cycle: int
+    expected: int
+    dark: dict[tuple[int, int], int] = field(default_factory=dict)   # (emitter, detector)
+    lit: dict[tuple[int, int], int] = field(default_factory=dict)
+
+
+class IrDriver:
+    """Plans emitter pulses and sample requests each tick; assembles sample sets."""
+
+    def __init__(self, module_id: int, generation: str, port: RobotBusPort) -> None:
+        self.module_id = module_id
+        self.detectors = DETECTORS[generation]
+        self.port = port
+        self.owners: dict[int, tuple[int, int]] = {}   # slot -> (module, face)
+        self.n_slots = 0
+        self.slot_ns = 0
+        self.phase0_ns = 0          # local time at which cycle 0 began
+        self.epoch = 0
+        self.synced = False
+        self._next_id = 1
+        self._pending: dict[int, tuple[_Exchange, str, int, int]] = {}
+        self._exchanges: dict[tuple[int, int, int], _Exchange] = {}
+        self.sets_sent = 0
+        self.overlaps = 0
+
+    # -- schedule -----------------------------------------------------------
+    @property
+    def my_slots(self) -> dict[int, int]:
+        """face -> slot of this module's faces that have one."""
+        return {f: s for s, (m, f) in self.owners.items() if m == self.module_id}
+
+    @property
+    def cycle_ns(self) -> int:
+        return self.n_slots * self.slot_ns
+
+    def handle(self, topic: Topic, msg: Message, rx_local_ns: int) -> None:
+        if topic is SLOT_ASSIGN:
+            if msg.epoch < self.epoch:
+                self.port.refuse(topic, f"stale epoch {msg.epoch} < {self.epoch}")
+                return
+            if msg.n_slots == 0 or msg.slot_us == 0 or msg.slot >= msg.n_slots or msg.face > 1:
+                self.port.refuse(topic, f"inconsistent slot {msg.slot}/{msg.n_slots} of "
+                                 f"{msg.slot_us} us for face {msg.face}")
+                return
+            if (msg.n_slots, msg.slot_us * 1000) != (self.n_slots, self.slot_ns) or \
+                    msg.epoch > self.epoch:
+                self.owners = {s: o for s, o in self.owners.items() if s < msg.n_slots}
+            self.epoch, self.n_slots, self.slot_ns = msg.epoch, msg.n_slots, msg.slot_us * 1000
+            self.owners = {s: o for s, o in self.owners.items() if o != (msg.target_module, msg.face)}
+            self.owners[msg.slot] = (msg.target_module, msg.face)
+        elif topic is SLOT_SYNC and self.cycle_ns:
+            if msg.epoch < self.epoch:
+                self.port.refuse(topic, f"stale epoch {msg.epoch} < {self.epoch}")
+                return
+            # At the frame's time on the bus the coordinator's cycle was at phase_us.
+            self.phase0_ns = rx_local_ns - msg.phase_us * 1000
+            self.synced = True
+
+    def phase_us(self, local_ns: int) -> int:
+        """This module's cycle phase at ``local_ns`` (what a SlotSync carries)."""
+        return ((local_ns - self.phase0_ns) % self.cycle_ns) // 1000 if self.cycle_ns else 0
+
+    # -- each tick ----------------------------------------------------------
+    def plan(self, start_ns: int, end_ns: int, hw: IrHardware) -> None:
+        """Schedule the pulses and samples of local window [start, end) on ``hw``."""
+        if not self.cycle_ns or not self.owners:
+            return
+        sub = self.slot_ns // EMITTERS
+        dark = int(sub * DARK_FRACTION)
+        mine = self.my_slots
+        first = math.floor((start_ns - self.phase0_ns) / self.cycle_ns)
+        last = math.floor((end_ns - self.phase0_ns) / self.cycle_ns)
+        for cycle in range(first, last + 1):
+            base = self.phase0_ns + cycle * self.cycle_ns
+            for slot, (owner, owner_face) in sorted(self.owners.items()):
+                slot_start = base + slot * self.slot_ns
+                for face, my_slot in mine.items():
+                    if my_slot == slot and owner == self.module_id:
+                        for e in range(EMITTERS):
+                            on = slot_start + e * sub + dark
+                            if start_ns <= on < end_ns:
+                                hw.pulse(face, e, on, slot_start + (e + 1) * sub)
+                    elif (owner, owner_face) != (self.module_id, face):
+                        self._plan_samples(hw, face, slot, cycle, slot_start, sub, dark,
+                                           start_ns, end_ns)
+
+    def _plan_samples(self, hw: IrHardware, face: int, slot: int, cycle: int, slot_start: int,
+                      sub: int, dark: int, start_ns: int, end_ns: int) -> None:
+        key = (face, slot, cycle)
+        for e in range(EMITTERS):
+            for kind, at in (("dark", slot_start + e * sub + dark // 2),
+                             ("lit", slot_start + e * sub + dark + (sub - dark) // 2)):
+                if not start_ns <= at < end_ns:
+                    continue
+                ex = self._exchanges.get(key)
+                if ex is None:
+                    ex = self._exchanges[key] = _Exchange(face, slot, cycle,
+                                                          2 * EMITTERS * self.detectors)
+                for d in range(self.detectors):
+                    sid = self._next_id
+                    self._next_id += 1
+                    self._pending[sid] = (ex, kind, e, d)
+                    hw.sample(sid, face, d, at)
+
+    def receive(self, levels: list[tuple[int, int]]) -> None:
+        """File the levels the hardware returned; publish every completed exchange."""
+        for sid, counts in levels:
+            entry = self._pending.pop(sid, None)
+            if entry is None:
+                continue
+            ex, kind, e, d = entry
+            (ex.dark if kind == "dark" else ex.lit)[(e, d)] = counts
+            if len(ex.dark) + len(ex.lit) == ex.expected:
+                self._publish(ex)
+
+    def _publish(self, ex: _Exchange) -> None:
+        del self._exchanges[(ex.face, ex.slot, ex.cycle)]
+        values = [max(0, ex.lit[(e, d)] - ex.dark[(e, d)])
+                  for e in range(EMITTERS) for d in range(self.detectors)]
+        darks = list(ex.dark.values())
+        overlap = max(darks) - min(darks) > OVERLAP_COUNTS
+        self.overlaps += overlap
+        self.sets_sent += 1
+        self.port.send(IR_SAMPLES, pb.IrSampleSet(
+            face=ex.face, slot=ex.slot, cycle=ex.cycle % 16, n_detectors=self.detectors,
+            values=values, overlap=overlap), module=self.module_id)
