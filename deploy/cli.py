@@ -40,6 +40,14 @@ def _parser() -> argparse.ArgumentParser:
                      help="run folder (default: runs/<scenario>-<time>)")
     run.add_argument("--quiet", action="store_true", help="no live progress")
 
+    curve = sub.add_parser("ir-curve", help="IR intensity against distance and angle (PNG, CSV), "
+                           "the analogue of the paper's Fig. 11")
+    curve.add_argument("--generation", choices=("G2", "G3"), required=True)
+    curve.add_argument("--out", type=Path, default=Path("runs/ir-curve"))
+    curve.add_argument("--samples", type=int, default=50,
+                       help="sampled physical plates for the spread band")
+    curve.add_argument("--seed", type=int, default=0)
+
     insp = sub.add_parser("inspect", help="list a log's channels, message counts and time span")
     insp.add_argument("log", type=Path, help="a log.mcap, or a run folder holding one")
     return p
@@ -94,12 +102,24 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_ir_curve(args: argparse.Namespace) -> int:
+    from deploy.ir_curve import write_ir_curves
+
+    if args.samples < 1:
+        raise PolybotError(f"--samples {args.samples}: need at least one plate; pass --samples 50")
+    for path in write_ir_curves(args.generation, args.out, samples=args.samples, seed=args.seed):
+        print(path)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
     try:
         if args.command == "run":
             return _cmd_run(args)
+        if args.command == "ir-curve":
+            return _cmd_ir_curve(args)
         return _cmd_inspect(args)
     except RunError as err:  # the input was fine; the run could not finish
         print(f"polybot: run failed: {err}", file=sys.stderr)

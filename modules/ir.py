@@ -11,7 +11,8 @@ A slot is four sub-slots, one per emitter; each sub-slot begins dark
 (``DARK_FRACTION`` of it) and then lights its emitter. Without the
 coordinator's periodic :data:`~bus.catalogue.SLOT_SYNC`, the modules' clocks
 drift apart, slots slide into each other and light turns up in dark gaps:
-the exchange is flagged ``overlap``.
+the exchange is flagged ``overlap`` (ambient steps, which move every
+detector alike, are not).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from modules.robot_bus import RobotBusPort
 EMITTERS = 4
 DETECTORS = {"G2": 2, "G3": 4}   # paper III-B (two receivers), IV-B (four detectors)
 DARK_FRACTION = 0.25             # of each sub-slot: the gap that ambient samples use
-OVERLAP_COUNTS = 12              # a dark sample this far above the exchange's darkest: overlap
+OVERLAP_COUNTS = 20              # light in a dark gap beyond noise (~3 counts): overlap
 
 
 @dataclass
@@ -95,6 +96,9 @@ class IrDriver:
             # At the frame's time on the bus the coordinator's cycle was at phase_us.
             self.phase0_ns = rx_local_ns - msg.phase_us * 1000
             self.synced = True
+            # Cycles are renumbered: exchanges under way would mix two timelines.
+            self._exchanges.clear()
+            self._pending.clear()
 
     def phase_us(self, local_ns: int) -> int:
         """This module's cycle phase at ``local_ns`` (what a SlotSync carries)."""
@@ -153,12 +157,30 @@ class IrDriver:
             if len(ex.dark) + len(ex.lit) == ex.expected:
                 self._publish(ex)
 
+    def _light_in_the_dark(self, ex: _Exchange) -> bool:
+        """Did some emitter shine into a dark gap of this exchange?
+
+        Ambient light moves every detector of a plate together (a step
+        between two gaps shifts them all alike); an emitter lit out of turn
+        reaches each detector differently. So: each dark sample's departure
+        from its detector's mean over the exchange, minus the departure
+        common to all detectors at that gap.
+        """
+        d_range = range(self.detectors)
+        mean = [sum(ex.dark[(e, d)] for e in range(EMITTERS)) / EMITTERS for d in d_range]
+        for e in range(EMITTERS):
+            dev = [ex.dark[(e, d)] - mean[d] for d in d_range]
+            common = sum(dev) / len(dev)
+            if max(abs(v - common) for v in dev) > OVERLAP_COUNTS:
+                return True
+        return False
+
     def _publish(self, ex: _Exchange) -> None:
-        del self._exchanges[(ex.face, ex.slot, ex.cycle)]
+        if self._exchanges.get((ex.face, ex.slot, ex.cycle)) is ex:
+            del self._exchanges[(ex.face, ex.slot, ex.cycle)]
         values = [max(0, ex.lit[(e, d)] - ex.dark[(e, d)])
                   for e in range(EMITTERS) for d in range(self.detectors)]
-        darks = list(ex.dark.values())
-        overlap = max(darks) - min(darks) > OVERLAP_COUNTS
+        overlap = self._light_in_the_dark(ex)
         self.overlaps += overlap
         self.sets_sent += 1
         self.port.send(IR_SAMPLES, pb.IrSampleSet(

@@ -24,6 +24,7 @@ from bus.catalogue import DRIVE, SENSE, SIM_CONTROL, SIM_STATUS, TRUTH, liveline
 from bus.errors import RunError
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
+from physics.light import LightField
 from physics.model import build_model
 from physics.scenario import Scenario
 from physics.variation import module_hardware
@@ -62,6 +63,8 @@ class PhysicsServer:
                 self.data.ctrl[self.index.actuator[seg.module_id]] = q
                 self.motor[seg.module_id] = self.output_target[seg.module_id] = q
         mujoco.mj_forward(self.model, self.data)
+        self.light = LightField(scenario, self.model, self.data, self.index, self.hardware)
+        self.photo: dict[int, list[pb.PhotoSample]] = {}
 
         self.expected = set(scenario.module_ids)
         self.expect_recorder = expect_recorder
@@ -178,10 +181,20 @@ class PhysicsServer:
             sensed = motor + self.hardware[module].encoder_bias_rad
             self.node.publish(SENSE, pb.Sense(
                 tick=self.tick, encoder_counts=int(round(sensed * self.counts_per_rad)),
-                period_ns=self.period_ns), module=module)
+                period_ns=self.period_ns, photo=self.photo.pop(module, ())), module=module)
+
+    def _apply_light(self) -> None:
+        """This tick's emitter pulses and detector samples (only this tick's drives)."""
+        self.light.begin_tick(self.tick * self.period_ns / 1e9)
+        for module in sorted(self.drives):
+            self.light.add_pulses(module, self.drives[module].pulses)
+        for module in sorted(self.drives):
+            if self.drives[module].samples:
+                self.photo[module] = self.light.sample(module, self.drives[module].samples)
 
     def _apply_drives(self) -> None:
         torque_max = self.scenario.generation.torque_limit
+        self._apply_light()
         source = self.drives if self.mode == "lockstep" else self.last_drive
         for module in sorted(source):
             drive = source[module]

@@ -1,0 +1,124 @@
+"""The IR light between plates: what each requested detector sample reads.
+
+Modules tell the physics server, each tick, which emitters they will light
+when and when they will sample which detector, both on their own clocks.
+The light field converts those times to sim time with each module's true
+clock (:mod:`physics.variation`), adds up every emitter lit at a sample's
+instant, whoever lit it (so overlapping slots corrupt readings, as on the
+robot), adds ambient light and detector noise and quantises to the 10-bit
+ADC. Intensities come from :mod:`physics.optics` with each physical plate's
+own part errors; MuJoCo ray casts decide occlusion by other geometry.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import mujoco
+import numpy as np
+
+from bus.proto import polybot_pb2 as pb
+from physics.model import ModelIndex
+from physics.optics import AmbientLight, PlateOptics, adc, intensity_matrix, optics_for
+from physics.scenario import Scenario
+from physics.variation import ModuleHardware
+
+RANGE_M = 0.25          # plates farther apart than this see nothing of each other
+_PLATE, _AMBIENT, _NOISE = 0x0917, 0xA4B1, 0x0150
+
+
+@dataclass(frozen=True)
+class _Pulse:
+    on_s: float
+    off_s: float
+    module: int
+    face: int
+    emitter: int
+
+
+class LightField:
+    def __init__(self, scenario: Scenario, model: mujoco.MjModel, data: mujoco.MjData,
+                 index: ModelIndex, hardware: dict[int, ModuleHardware]) -> None:
+        self.model, self.data, self.index, self.hardware = model, data, index, hardware
+        gen = scenario.generation.name
+        base = optics_for(gen).variation
+        k = scenario.errors.ir_variation
+        spec = replace(base, position_sigma=base.position_sigma * k,
+                       tilt_sigma=base.tilt_sigma * k, gain_sigma=base.gain_sigma * k)
+        self.noise = optics_for(gen).noise
+        self.plates = {
+            (m, f): PlateOptics.sample(gen, np.random.default_rng([scenario.seed, m, f, _PLATE]),
+                                       spec)
+            for m in scenario.module_ids for f in (0, 1)}
+        self.ambient = {
+            key: AmbientLight(np.random.default_rng([scenario.seed, *key, _AMBIENT]))
+            for key in self.plates}
+        self.rng = np.random.default_rng([scenario.seed, _NOISE])
+        self.pulses: list[_Pulse] = []
+        self._matrices: dict[tuple[tuple[int, int], tuple[int, int]], np.ndarray] = {}
+        self._plate_body = {key: int(model.site_bodyid[sid]) for key, sid in index.plate_sites.items()}
+
+    def _sim_s(self, module: int, local_ns: int) -> float:
+        hw = self.hardware[module]
+        return (local_ns * 1e-9 - hw.clock_offset_s) / (1.0 + hw.clock_drift_ppm * 1e-6)
+
+    def _pose(self, key: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+        sid = self.index.plate_sites[key]
+        return self.data.site_xpos[sid].copy(), self.data.site_xmat[sid].reshape(3, 3).copy()
+
+    def _occluded(self, emitter_body: int):
+        def occluded(p_from: np.ndarray, p_to: np.ndarray) -> bool:
+            vec = p_to - p_from
+            dist = float(np.linalg.norm(vec))
+            if dist < 1e-6:
+                return False
+            geom = np.array([-1], dtype=np.int32)
+            hit = mujoco.mj_ray(self.model, self.data, p_from, vec / dist, None, 1,
+                                emitter_body, geom)
+            return 0 <= hit < dist - 0.003   # 3 mm: the receiving plate itself
+        return occluded
+
+    def matrix(self, emitting: tuple[int, int], receiving: tuple[int, int]) -> np.ndarray:
+        """Intensities (emitters x detectors) from one plate to another, this tick."""
+        key = (emitting, receiving)
+        m = self._matrices.get(key)
+        if m is None:
+            pe, pr = self._pose(emitting), self._pose(receiving)
+            if emitting[0] == receiving[0] or np.linalg.norm(pe[0] - pr[0]) > RANGE_M:
+                m = np.zeros((4, self.plates[receiving].detector_positions.shape[0]))
+            else:
+                m = intensity_matrix(self.plates[emitting], pe, self.plates[receiving], pr,
+                                     self._occluded(self._plate_body[emitting]))
+            self._matrices[key] = m
+        return m
+
+    def begin_tick(self, start_s: float) -> None:
+        """Forget the last tick's plate poses and pulses that ended before ``start_s``."""
+        self._matrices.clear()
+        self.pulses = [p for p in self.pulses if p.off_s > start_s]
+
+    def add_pulses(self, module: int, pulses: list[pb.EmitterPulse]) -> None:
+        for p in pulses:
+            if p.face > 1 or p.emitter > 3 or p.off_local_ns <= p.on_local_ns:
+                continue
+            self.pulses.append(_Pulse(self._sim_s(module, p.on_local_ns),
+                                      self._sim_s(module, p.off_local_ns), module, p.face,
+                                      p.emitter))
+
+    def sample(self, module: int, requests: list[pb.SampleRequest]) -> list[pb.PhotoSample]:
+        """Read every requested detector of ``module`` at its instant."""
+        out = []
+        for r in requests:
+            receiving = (module, r.face)
+            if r.face > 1 or r.detector >= self.plates[receiving].detector_positions.shape[0]:
+                continue
+            t = self._sim_s(module, r.at_local_ns)
+            level = float(self.ambient[receiving].level(t))
+            for p in self.pulses:
+                if p.on_s <= t < p.off_s:
+                    level += self.matrix((p.module, p.face), receiving)[p.emitter, r.detector]
+            sd = math.hypot(self.noise.read_sigma, self.noise.relative_sigma * level)
+            out.append(pb.PhotoSample(id=r.id, counts=int(adc(level + self.rng.normal(0.0, sd)))))
+        return out
+
