@@ -212,6 +212,35 @@ IR_SAMPLES = Topic(
         CanField("overlap", 1),
     ), repeated=CanField("values", 12), per_frame=4),   # 16 values: 4 frames
 )
+LATCH_COMMAND = Topic(
+    "latch_cmd", Plane.BUS, "latch_cmd/{module}", pb.LatchCommand, None,
+    CanLayout(0x28, ("src", "target_module"), (
+        CanField("epoch", 16),
+        CanField("face", 8),
+        CanField("action", 8),
+        CanField("seq", 16),
+    )),
+)
+LATCH_REPORT = Topic(
+    "latch", Plane.BUS, "latch/{module}", pb.LatchReport, _finite("temperature_c"),
+    CanLayout(0x18, ("src",), (
+        CanField("face", 8),
+        CanField("state", 8),
+        CanField("engaged", 8),
+        CanField("temperature_c", 16, 0.01, True),
+        CanField("seq", 8),
+    )),
+)
+FACE_CONTACT = Topic(
+    "contact", Plane.BUS, "contact/{module}", pb.FaceContact, None,
+    CanLayout(0x50, ("src",), (
+        CanField("face", 8),
+        CanField("peer_module", 8),
+        CanField("peer_face", 8),
+        CanField("orientation", 8),
+        CanField("seq", 8),
+    )),
+)
 SENSE = Topic("sense", Plane.HW, "{module}/sense", pb.Sense)
 DRIVE = Topic(
     "drive", Plane.HW, "{module}/drive", pb.Drive,
@@ -223,7 +252,7 @@ TRUTH = Topic("truth", Plane.TRUTH, "state", pb.Truth, _truth_finite)
 
 TOPICS: tuple[Topic, ...] = (
     JOINT_STATE, JOINT_COMMAND, MISSION, SLOT_ASSIGN, SLOT_SYNC, IR_SAMPLES,
-    SENSE, DRIVE, SIM_STATUS, SIM_CONTROL, TRUTH,
+    LATCH_COMMAND, LATCH_REPORT, FACE_CONTACT, SENSE, DRIVE, SIM_STATUS, SIM_CONTROL, TRUTH,
 )
 
 

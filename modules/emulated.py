@@ -11,7 +11,8 @@ from bus.catalogue import DRIVE
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
 from modules.config import HardwareConfig
-from modules.hardware import Clock, IrHardware, Joint, SegmentHardware
+from modules.hardware import (Clock, FaceLink, IrHardware, Joint, LatchHardware, LatchReading,
+                              SegmentHardware)
 
 
 class EmulatedClock(Clock):
@@ -67,6 +68,30 @@ class EmulatedIr(IrHardware):
         return self.returned
 
 
+class EmulatedLatches(LatchHardware):
+    def __init__(self) -> None:
+        self.currents = {0: 0.0, 1: 0.0}
+        self.readings = {f: LatchReading(0.0, 25.0, 0.0, False) for f in (0, 1)}
+
+    def drive(self, face: int, current_a: float) -> None:
+        self.currents[face] = current_a
+
+    def read(self, face: int) -> LatchReading:
+        return self.readings[face]
+
+
+class EmulatedLink(FaceLink):
+    def __init__(self) -> None:
+        self.outgoing: list[pb.IrMessage] = []
+        self.incoming: list[tuple[int, bytes, int]] = []
+
+    def send(self, face: int, payload: bytes) -> None:
+        self.outgoing.append(pb.IrMessage(face=face, payload=payload[:4]))
+
+    def heard(self) -> list[tuple[int, bytes, int]]:
+        return self.incoming
+
+
 class EmulatedSegment(SegmentHardware):
     def __init__(self, node: Node, module_id: int, counts_per_rev: int,
                  config: HardwareConfig) -> None:
@@ -74,6 +99,8 @@ class EmulatedSegment(SegmentHardware):
         self.joint = EmulatedJoint(counts_per_rev)
         self.clock = EmulatedClock(config)
         self.ir = EmulatedIr()
+        self.latches = EmulatedLatches()
+        self.link = EmulatedLink()
         self.tick = 0
 
     def load(self, sense: pb.Sense) -> None:
@@ -82,12 +109,20 @@ class EmulatedSegment(SegmentHardware):
         self.clock.sim_s = sense.header.stamp_ns / 1e9
         self.joint.counts = sense.encoder_counts
         self.ir.returned = [(p.id, p.counts) for p in sense.photo]
+        for ls in sense.latches:
+            if ls.face <= 1:
+                self.latches.readings[ls.face] = LatchReading(ls.position, ls.temperature_c,
+                                                              ls.current_a, ls.engaged)
+        self.link.incoming = [(m.face, bytes(m.payload), m.detector) for m in sense.ir_rx]
 
     def flush(self) -> None:
         """Send the motor drive for this tick (last, after the module's bus traffic)."""
         j = self.joint
         self.node.publish(DRIVE, pb.Drive(tick=self.tick, setpoint_rad=j.setpoint_rad,
                                           torque_limit_nm=j.torque_limit_nm,
-                                          pulses=self.ir.pulses, samples=self.ir.requests),
+                                          pulses=self.ir.pulses, samples=self.ir.requests,
+                                          latches=[pb.LatchDrive(face=f, sma_current_a=i) for f, i
+                                                   in sorted(self.latches.currents.items())],
+                                          ir_tx=self.link.outgoing),
                           module=self.module_id)
-        self.ir.pulses, self.ir.requests = [], []
+        self.ir.pulses, self.ir.requests, self.link.outgoing = [], [], []

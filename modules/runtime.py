@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import logging
 
-from bus.catalogue import JOINT_COMMAND, SENSE, SIM_STATUS, SLOT_ASSIGN, SLOT_SYNC, liveliness_key
+from bus.catalogue import (JOINT_COMMAND, LATCH_COMMAND, SENSE, SIM_STATUS, SLOT_ASSIGN, SLOT_SYNC,
+                           liveliness_key)
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
 from coordinator.election import elect
@@ -12,7 +13,9 @@ from coordinator.role import CoordinatorRole
 from modules.config import ModuleConfig
 from modules.emulated import EmulatedSegment
 from modules.firmware import SegmentFirmware
+from modules.face_talk import FaceTalk
 from modules.ir import IrDriver
+from modules.latch_driver import LatchDriver
 from modules.robot_bus import RobotBusPort
 
 log = logging.getLogger("polybot.module")
@@ -29,6 +32,8 @@ class ModuleRuntime:
         self.port = RobotBusPort(node, fw.lockstep, self.hw.clock.local_ns_at)
         self.firmware = SegmentFirmware(fw, self.hw, self.port)
         self.ir = IrDriver(fw.module_id, fw.generation, self.port)
+        self.latches = LatchDriver(fw.module_id, self.port)
+        self.talk = FaceTalk(fw.module_id, fw.generation, self.port)
         self._window_end_ns: int | None = None
         self._last_local_ns: int | None = None
         self.election = elect(fw.robot_module_ids)
@@ -39,6 +44,7 @@ class ModuleRuntime:
         self.port.listen(JOINT_COMMAND, JOINT_COMMAND.key(fw.robot, module=fw.module_id))
         self.port.listen(SLOT_ASSIGN)   # every face's slot: who emits when
         self.port.listen(SLOT_SYNC)
+        self.port.listen(LATCH_COMMAND, LATCH_COMMAND.key(fw.robot, module=fw.module_id))
         node.subscribe(SIM_STATUS, self._on_status)
         node.subscribe(SENSE, self._on_sense, SENSE.key(fw.robot, module=fw.module_id))
         # Declared last: whoever sees the token can count on the subscriptions.
@@ -53,8 +59,13 @@ class ModuleRuntime:
             if topic is SLOT_ASSIGN or topic is SLOT_SYNC:
                 self.ir.handle(topic, msg, self.port.rx_local_ns(msg))
         self.firmware.tick(messages)
+        now = self.hw.clock.now()
+        for topic, msg in messages:
+            self.latches.handle(topic, msg)
+        self.latches.tick(now, self.hw.latches)
+        self.talk.tick(now, self.hw.link)
         if self.coordinator is not None:
-            self.coordinator.tick(self.hw.clock.now(), messages)
+            self.coordinator.tick(now, messages)
         self._plan_ir(sense.period_ns)
         self.hw.flush()
         self.ticks += 1

@@ -19,8 +19,10 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from physics.plates import candidate_pairs, plate_body, plate_site
 from physics.scenario import Chain, Scenario
 from physics.variation import connection_slop
+from physics.weld import SitePose, WeldSpec, weld_xml
 
 ARMATURE = 0.01        # kg m^2: rotor inertia reflected through the gearbox (assumed)
 JOINT_DAMPING = 0.5    # N m s/rad: gearbox friction and motor back-EMF (assumed)
@@ -107,8 +109,28 @@ def build_xml(scenario: Scenario) -> str:
   <actuator>
     {"".join(actuators)}
   </actuator>
+  {_contact_pairs(scenario)}
+  {weld_xml(_weld_specs(scenario))}
 </mujoco>
 """
+
+
+def _weld_specs(scenario: Scenario) -> list[WeldSpec]:
+    """An inactive weld for every candidate plate pair (physics/connectors.py)."""
+    half = scenario.generation.length / 2
+    pose = {0: SitePose((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)),   # plate A faces back
+            1: SitePose((half, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))}
+    return [WeldSpec(plate_body(a), plate_body(b), plate_site(a), plate_site(b),
+                     pose[a[1]], pose[b[1]]) for a, b in candidate_pairs(scenario)]
+
+
+def _contact_pairs(scenario: Scenario) -> str:
+    """Plates of one chain may still touch each other (a snake closing into a loop)."""
+    chain_of = {s.module_id: ci for ci, c in enumerate(scenario.chains) for s in c.segments}
+    pairs = [f'<pair geom1="{plate_site(a)}_geom" geom2="{plate_site(b)}_geom"/>'
+             for a, b in candidate_pairs(scenario)
+             if chain_of[a[0]] == chain_of[b[0]] and a[0] != b[0]]
+    return f"<contact>{''.join(pairs)}</contact>" if pairs else ""
 
 
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -158,8 +180,8 @@ def _chain_xml(chain: Chain, slops: list, L: float, W: float, H: float, P: float
             f'diaginertia="{_box_inertia(half_mass, L / 2, W, H)}"/>'
             f'<geom type="box" size="{L / 4 - t / 2} {W / 2} {H / 2}" pos="{L / 4 + t / 2} 0 0" '
             f'material="{shell}" {contact}/>'
-            f'<geom type="box" size="{t / 2} {P / 2} {P / 2}" pos="{t / 2} 0 0" material="plate" '
-            f'{contact}/>'
+            f'<geom name="m{m}_plate_a_geom" type="box" size="{t / 2} {P / 2} {P / 2}" '
+            f'pos="{t / 2} 0 0" material="plate" {contact}/>'
             f'<site name="m{m}_plate_a" pos="0 0 0" quat="0 0 0 1" size="0.004"/>'
             # Half B, hinged about z at the centre of the segment.
             f'<body name="m{m}_b" pos="{L / 2} 0 0">'
@@ -168,8 +190,8 @@ def _chain_xml(chain: Chain, slops: list, L: float, W: float, H: float, P: float
             f'diaginertia="{_box_inertia(half_mass, L / 2, W, H)}"/>'
             f'<geom type="box" size="{L / 4 - t / 2} {W / 2} {H / 2}" pos="{L / 4 - t / 2} 0 0" '
             f'material="{shell}" {contact}/>'
-            f'<geom type="box" size="{t / 2} {P / 2} {P / 2}" pos="{L / 2 - t / 2} 0 0" '
-            f'material="plate" {contact}/>'
+            f'<geom name="m{m}_plate_b_geom" type="box" size="{t / 2} {P / 2} {P / 2}" '
+            f'pos="{L / 2 - t / 2} 0 0" material="plate" {contact}/>'
             f'<site name="m{m}_plate_b" pos="{L / 2} 0 0" size="0.004"/>'
         )
         opened += 2

@@ -24,6 +24,7 @@ from bus.catalogue import DRIVE, SENSE, SIM_CONTROL, SIM_STATUS, TRUTH, liveline
 from bus.errors import RunError
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
+from physics.connectors import ConnectorBank
 from physics.light import LightField
 from physics.model import build_model
 from physics.scenario import Scenario
@@ -65,6 +66,9 @@ class PhysicsServer:
         mujoco.mj_forward(self.model, self.data)
         self.light = LightField(scenario, self.model, self.data, self.index, self.hardware)
         self.photo: dict[int, list[pb.PhotoSample]] = {}
+        self.connectors = ConnectorBank(scenario, self.model, self.data, self.index,
+                                        self.light.plates)
+        self.ir_rx: dict[int, list[pb.IrMessage]] = {}
 
         self.expected = set(scenario.module_ids)
         self.expect_recorder = expect_recorder
@@ -172,6 +176,7 @@ class PhysicsServer:
                            angle_rad=self.data.qpos[self.index.joint_qpos[module]],
                            velocity_rad_s=self.data.qvel[self.index.joint_dof[module]],
                            torque_nm=self.data.actuator_force[self.index.actuator[module]])
+        msg.connections.extend(self.connectors.connections())
         self.node.publish(TRUTH, msg)
 
     def _publish_senses(self) -> None:
@@ -181,7 +186,9 @@ class PhysicsServer:
             sensed = motor + self.hardware[module].encoder_bias_rad
             self.node.publish(SENSE, pb.Sense(
                 tick=self.tick, encoder_counts=int(round(sensed * self.counts_per_rad)),
-                period_ns=self.period_ns, photo=self.photo.pop(module, ())), module=module)
+                period_ns=self.period_ns, photo=self.photo.pop(module, ()),
+                latches=self.connectors.sense(module), ir_rx=self.ir_rx.pop(module, ())),
+                module=module)
 
     def _apply_light(self) -> None:
         """This tick's emitter pulses and detector samples (only this tick's drives)."""
@@ -189,8 +196,12 @@ class PhysicsServer:
         for module in sorted(self.drives):
             self.light.add_pulses(module, self.drives[module].pulses)
         for module in sorted(self.drives):
-            if self.drives[module].samples:
-                self.photo[module] = self.light.sample(module, self.drives[module].samples)
+            drive = self.drives[module]
+            if drive.samples:
+                self.photo[module] = self.light.sample(module, drive.samples)
+            self.connectors.set_currents(module, drive.latches)
+            for receiver, heard in self.connectors.deliver(module, drive.ir_tx).items():
+                self.ir_rx.setdefault(receiver, []).extend(heard)
 
     def _apply_drives(self) -> None:
         torque_max = self.scenario.generation.torque_limit
@@ -297,6 +308,7 @@ class PhysicsServer:
                 self._apply_drives()
             for _ in range(self.substeps):
                 mujoco.mj_step(self.model, self.data)
+            self.connectors.step(self.tick * self.period_ns / 1e9)
             self.tick += 1
             self.node.stamp_ns = self.tick * self.period_ns
             if self.tick % self.truth_every == 0:

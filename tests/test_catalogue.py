@@ -264,6 +264,8 @@ def _physical_range(topic: Topic, name: str) -> tuple[float, float]:
         return 0, 4
     if name == "values":
         return 0, 1023  # the 10-bit ADC
+    if name.endswith("_c"):
+        return -40.0, 200.0   # SMA wire temperature, degrees C
     if name == "phase_us":
         return 0, 10_000_000  # a cycle of up to 10 s
     if name == "slot_us":
@@ -347,7 +349,7 @@ def test_can_field_ranges_cover_the_physical_ranges(topic: Topic):
             f"needs [{low:g}, {high:g}]")
         if f.name.endswith("_rad"):
             assert f.lsb <= FINEST_ENCODER_RAD, f"{topic.name}.{f.name} loses encoder resolution"
-        if f.name != "seq" and not f.name.endswith(("_rad", "_rad_s")):
+        if f.name != "seq" and not f.name.endswith(("_rad", "_rad_s", "_c")):
             assert f.lsb == 1.0 and not f.signed, f"{topic.name}.{f.name} is an integer field"
 
 

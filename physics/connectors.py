@@ -1,0 +1,152 @@
+"""Every plate's latch, every candidate plate pair's pins, and the welds that hold them.
+
+Candidate plates are the free ends of the chains (a chain's first and last
+plate); every pair of them has a pin set (:class:`physics.latch.Connector`)
+and an inactive weld declared in the model. Each control tick the bank
+steps, for each pair close enough for the pins to meet, the pins and both
+plates' latches with the pair's mating error and contact force; it switches
+the weld on when a latch engages (snapping the plates into the seated pose
+of the nearest of the four orientations) and off when it lets go. Every
+other latch is stepped on its own. Face-to-face IR messages (G3) travel
+between plates of a connected pair or within ``IR_MESSAGE_GAP_M``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from bus.proto import polybot_pb2 as pb
+from physics.latch import CaptureModel, Connector, SmaLatch, make_latch, mating_error
+from physics.model import ModelIndex
+from physics.optics import intensity_matrix
+from physics.plates import Plate, candidate_pairs, plate_body, plate_site
+from physics.scenario import Scenario
+from physics.weld import WeldManager, body_geoms, normal_force_between, weld_name
+
+IR_MESSAGE_GAP_M = 0.005        # "within a few millimetres" (issue 3); assumed 5 mm
+OVERLAP_M = 0.005               # a negative gap beyond this is a plate behind the other, not on it
+IR_MESSAGE_LATERAL_M = 0.010
+IR_MESSAGE_TILT_RAD = math.radians(20)
+_PINS = 0x9175
+
+@dataclass
+class _Pair:
+    a: Plate
+    b: Plate
+    weld: str
+    connector: Connector
+    geoms_a: list[int]
+    geoms_b: list[int]
+
+
+class ConnectorBank:
+    def __init__(self, scenario: Scenario, model: mujoco.MjModel, data: mujoco.MjData,
+                 index: ModelIndex, plates_optics: dict) -> None:
+        self.model, self.data, self.index = model, data, index
+        self.generation = scenario.generation.name
+        self.dt = scenario.time.control_period_ms / 1000.0
+        self.optics = plates_optics
+        self.capture = CaptureModel()
+        self.latches: dict[Plate, SmaLatch] = {
+            (m, f): make_latch(self.generation) for m in scenario.module_ids for f in (0, 1)}
+        self.currents: dict[Plate, float] = {p: 0.0 for p in self.latches}
+        self.welds = WeldManager(model, data)
+        self.pairs: list[_Pair] = []
+        for a, b in candidate_pairs(scenario):
+            rng = np.random.default_rng([scenario.seed, *a, *b, _PINS])
+            self.pairs.append(_Pair(
+                a, b, weld_name(plate_site(a), plate_site(b)),
+                Connector(self.generation, rng, self.capture, self.latches[a], self.latches[b]),
+                body_geoms(model, plate_body(a)), body_geoms(model, plate_body(b))))
+        self.status: dict[Plate, object] = {}
+        self.events: list[str] = []
+
+    def _pose(self, plate: Plate):
+        from physics.latch import PlatePose
+
+        sid = self.index.plate_sites[plate]
+        return PlatePose.of(self.data.site_xpos[sid], self.data.site_xmat[sid])
+
+    def set_currents(self, module: int, latches: list[pb.LatchDrive]) -> None:
+        for face in (0, 1):
+            self.currents[(module, face)] = 0.0
+        for drive in latches:
+            if drive.face <= 1 and math.isfinite(drive.sma_current_a):
+                self.currents[(module, drive.face)] = max(0.0, float(drive.sma_current_a))
+
+    def step(self, stamp_s: float) -> None:
+        """One control tick, after the physics steps: pins, latches, welds."""
+        stepped: set[Plate] = set()
+        errors = {}
+        for pair in self.pairs:
+            errors[id(pair)] = mating_error(self._pose(pair.a), self._pose(pair.b))
+        for pair in sorted(self.pairs, key=lambda p: errors[id(p)].gap_m):
+            if pair.a in stepped or pair.b in stepped:
+                continue
+            e = errors[id(pair)]
+            c = pair.connector
+            near = (-OVERLAP_M <= e.gap_m <= self.capture.params.pin_length_m
+                    and e.lateral_m < 0.02)
+            if not (near or c.connected or c.held):
+                continue
+            force = normal_force_between(self.model, self.data, pair.geoms_a, pair.geoms_b)
+            st = c.step(self.dt, e, force, (self.currents[pair.a], self.currents[pair.b]))
+            stepped.update((pair.a, pair.b))
+            self.status[pair.a], self.status[pair.b] = st.latch_a, st.latch_b
+            if st.latched_now:
+                self.welds.activate(pair.weld, orientation=st.orientation)
+                self.events.append(f"{stamp_s:.2f} s: {pair.a} latched to {pair.b} "
+                                   f"(orientation {st.orientation})")
+            if st.unlatched_now:
+                self.welds.deactivate(pair.weld)
+                self.events.append(f"{stamp_s:.2f} s: {pair.a} unlatched from {pair.b}")
+        for plate, latch in self.latches.items():
+            if plate not in stepped:
+                self.status[plate] = latch.step(self.dt, self.currents[plate], False)
+
+    def sense(self, module: int) -> list[pb.LatchSense]:
+        out = []
+        for face in (0, 1):
+            st = self.status.get((module, face))
+            latch = self.latches[(module, face)]
+            out.append(pb.LatchSense(
+                face=face, position=float(latch.position),
+                temperature_c=float(getattr(st, "temperature_c", 25.0)),
+                current_a=self.currents[(module, face)],
+                engaged=bool(getattr(st, "engaged", False))))
+        return out
+
+    def connections(self) -> list[pb.Connection]:
+        return [pb.Connection(module_a=p.a[0], face_a=p.a[1], module_b=p.b[0], face_b=p.b[1],
+                              held=p.connector.held, orientation=p.connector.orientation)
+                for p in self.pairs if p.connector.connected]
+
+    # -- face-to-face IR messages (G3) -----------------------------------------
+    def deliver(self, module: int, messages: list[pb.IrMessage]) -> dict[int, list[pb.IrMessage]]:
+        """Hand each message to the plate that touches the sending face."""
+        out: dict[int, list[pb.IrMessage]] = {}
+        if self.generation != "G3":
+            return out  # G2's recessed parts see nothing at contact (paper III-D)
+        for msg in messages:
+            sender = (module, msg.face)
+            for pair in self.pairs:
+                if sender not in (pair.a, pair.b):
+                    continue
+                other = pair.b if sender == pair.a else pair.a
+                e = mating_error(self._pose(sender), self._pose(other))
+                close = (-OVERLAP_M <= e.gap_m <= IR_MESSAGE_GAP_M
+                         and e.lateral_m <= IR_MESSAGE_LATERAL_M
+                         and e.tilt_rad <= IR_MESSAGE_TILT_RAD)
+                if not (close or pair.connector.connected):
+                    continue
+                ps, po = self._pose(sender), self._pose(other)
+                light = intensity_matrix(self.optics[sender], (ps.position, ps.rotation),
+                                         self.optics[other], (po.position, po.rotation))
+                detector = int(np.argmax(light[0]))  # the message rides on emitter 0
+                out.setdefault(other[0], []).append(
+                    pb.IrMessage(face=other[1], payload=bytes(msg.payload[:4]), detector=detector))
+        return out
