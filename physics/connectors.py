@@ -29,6 +29,7 @@ from physics.weld import WeldManager, body_geoms, normal_force_between, weld_nam
 
 IR_MESSAGE_GAP_M = 0.005        # "within a few millimetres" (issue 3); assumed 5 mm
 OVERLAP_M = 0.005               # a negative gap beyond this is a plate behind the other, not on it
+NEAR_LATERAL_M = 0.02           # pins only meet the other plate within this lateral offset
 IR_MESSAGE_LATERAL_M = 0.010
 IR_MESSAGE_TILT_RAD = math.radians(20)
 _PINS = 0x9175
@@ -62,7 +63,6 @@ class ConnectorBank:
                 a, b, weld_name(plate_site(a), plate_site(b)),
                 Connector(self.generation, rng, self.capture, self.latches[a], self.latches[b]),
                 body_geoms(model, plate_body(a)), body_geoms(model, plate_body(b))))
-        self.status: dict[Plate, object] = {}
         self.events: list[str] = []
 
     def _pose(self, plate: Plate):
@@ -82,21 +82,26 @@ class ConnectorBank:
         """One control tick, after the physics steps: pins, latches, welds."""
         stepped: set[Plate] = set()
         errors = {}
+        reach = self.capture.params.pin_length_m + NEAR_LATERAL_M
         for pair in self.pairs:
-            errors[id(pair)] = mating_error(self._pose(pair.a), self._pose(pair.b))
-        for pair in sorted(self.pairs, key=lambda p: errors[id(p)].gap_m):
+            c = pair.connector
+            pa = self.data.site_xpos[self.index.plate_sites[pair.a]]
+            pb_ = self.data.site_xpos[self.index.plate_sites[pair.b]]
+            if c.connected or c.held or np.linalg.norm(pa - pb_) <= reach:
+                errors[id(pair)] = mating_error(self._pose(pair.a), self._pose(pair.b))
+        for pair in sorted((p for p in self.pairs if id(p) in errors),
+                           key=lambda p: errors[id(p)].gap_m):
             if pair.a in stepped or pair.b in stepped:
                 continue
             e = errors[id(pair)]
             c = pair.connector
             near = (-OVERLAP_M <= e.gap_m <= self.capture.params.pin_length_m
-                    and e.lateral_m < 0.02)
+                    and e.lateral_m < NEAR_LATERAL_M)
             if not (near or c.connected or c.held):
                 continue
             force = normal_force_between(self.model, self.data, pair.geoms_a, pair.geoms_b)
             st = c.step(self.dt, e, force, (self.currents[pair.a], self.currents[pair.b]))
             stepped.update((pair.a, pair.b))
-            self.status[pair.a], self.status[pair.b] = st.latch_a, st.latch_b
             if st.latched_now:
                 self.welds.activate(pair.weld, orientation=st.orientation)
                 self.events.append(f"{stamp_s:.2f} s: {pair.a} latched to {pair.b} "
@@ -105,19 +110,18 @@ class ConnectorBank:
                 self.welds.deactivate(pair.weld)
                 self.events.append(f"{stamp_s:.2f} s: {pair.a} unlatched from {pair.b}")
         for plate, latch in self.latches.items():
-            if plate not in stepped:
-                self.status[plate] = latch.step(self.dt, self.currents[plate], False)
+            if plate in stepped or (self.currents[plate] == 0.0 and latch.at_rest):
+                continue
+            latch.step(self.dt, self.currents[plate], False)
 
     def sense(self, module: int) -> list[pb.LatchSense]:
         out = []
         for face in (0, 1):
-            st = self.status.get((module, face))
-            latch = self.latches[(module, face)]
-            out.append(pb.LatchSense(
-                face=face, position=float(latch.position),
-                temperature_c=float(getattr(st, "temperature_c", 25.0)),
-                current_a=self.currents[(module, face)],
-                engaged=bool(getattr(st, "engaged", False))))
+            st = self.latches[(module, face)].status
+            out.append(pb.LatchSense(face=face, position=float(st.position),
+                                     temperature_c=float(st.temperature_c),
+                                     current_a=self.currents[(module, face)],
+                                     engaged=bool(st.engaged)))
         return out
 
     def connections(self) -> list[pb.Connection]:

@@ -676,6 +676,12 @@ class SmaLatch:
                            self.engaged)
 
     @property
+    def at_rest(self) -> bool:
+        """Closed, empty, cold and unpowered: a step without current or pins changes nothing."""
+        return (not self.engaged and self.position == 0.0 and self.wire.current_a == 0.0
+                and abs(self.wire.temperature_c - self.params.ambient_c) < 1e-3)
+
+    @property
     def state(self) -> LatchState:
         return self._state
 

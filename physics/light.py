@@ -108,17 +108,21 @@ class LightField:
 
     def sample(self, module: int, requests: list[pb.SampleRequest]) -> list[pb.PhotoSample]:
         """Read every requested detector of ``module`` at its instant."""
-        out = []
-        for r in requests:
-            receiving = (module, r.face)
-            if r.face > 1 or r.detector >= self.plates[receiving].detector_positions.shape[0]:
+        out: list[pb.PhotoSample] = []
+        for face in (0, 1):
+            batch = [r for r in requests if r.face == face
+                     and r.detector < self.plates[(module, face)].detector_positions.shape[0]]
+            if not batch:
                 continue
-            t = self._sim_s(module, r.at_local_ns)
-            level = float(self.ambient[receiving].level(t))
+            receiving = (module, face)
+            t = np.array([self._sim_s(module, r.at_local_ns) for r in batch])
+            det = np.array([r.detector for r in batch])
+            level = np.asarray(self.ambient[receiving].level(t), dtype=float).reshape(-1)
             for p in self.pulses:
-                if p.on_s <= t < p.off_s:
-                    level += self.matrix((p.module, p.face), receiving)[p.emitter, r.detector]
-            sd = math.hypot(self.noise.read_sigma, self.noise.relative_sigma * level)
-            out.append(pb.PhotoSample(id=r.id, counts=int(adc(level + self.rng.normal(0.0, sd)))))
+                lit = (p.on_s <= t) & (t < p.off_s)
+                if lit.any():
+                    level[lit] += self.matrix((p.module, p.face), receiving)[p.emitter, det[lit]]
+            sd = np.hypot(self.noise.read_sigma, self.noise.relative_sigma * level)
+            counts = adc(level + self.rng.normal(0.0, 1.0, level.shape) * sd)
+            out.extend(pb.PhotoSample(id=r.id, counts=int(c)) for r, c in zip(batch, counts))
         return out
-
