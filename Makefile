@@ -21,6 +21,8 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) bench/realtime_factor.py
+	$(PY) bench/physics_tick.py
+	$(PY) bench/hardware_figures.py
 
 # Regenerate the protobuf code after editing bus/proto/polybot.proto.
 proto: $(STAMP)
