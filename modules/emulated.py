@@ -122,7 +122,7 @@ class EmulatedSegment(SegmentHardware):
                                           torque_limit_nm=j.torque_limit_nm,
                                           pulses=self.ir.pulses, samples=self.ir.requests,
                                           latches=[pb.LatchDrive(face=f, sma_current_a=i) for f, i
-                                                   in sorted(self.latches.currents.items())],
+                                                   in sorted(self.latches.currents.items()) if i],
                                           ir_tx=self.link.outgoing),
                           module=self.module_id)
         self.ir.pulses, self.ir.requests, self.link.outgoing = [], [], []

@@ -64,6 +64,7 @@ class ConnectorBank:
                 Connector(self.generation, rng, self.capture, self.latches[a], self.latches[b]),
                 body_geoms(model, plate_body(a)), body_geoms(model, plate_body(b))))
         self.events: list[str] = []
+        self._sent: dict[Plate, tuple[float, float, float, bool]] = {}
 
     def _pose(self, plate: Plate):
         from physics.latch import PlatePose
@@ -115,13 +116,21 @@ class ConnectorBank:
             latch.step(self.dt, self.currents[plate], False)
 
     def sense(self, module: int) -> list[pb.LatchSense]:
+        """The latch sensors of ``module`` that changed since they were last sent.
+
+        The wires hold their level: a module keeps the last reading of each
+        face until a new one comes (so idle latches cost nothing per tick).
+        """
         out = []
         for face in (0, 1):
             st = self.latches[(module, face)].status
-            out.append(pb.LatchSense(face=face, position=float(st.position),
-                                     temperature_c=float(st.temperature_c),
-                                     current_a=self.currents[(module, face)],
-                                     engaged=bool(st.engaged)))
+            reading = (round(float(st.position), 4), round(float(st.temperature_c), 2),
+                       self.currents[(module, face)], bool(st.engaged))
+            if self._sent.get((module, face)) == reading:
+                continue
+            self._sent[(module, face)] = reading
+            out.append(pb.LatchSense(face=face, position=reading[0], temperature_c=reading[1],
+                                     current_a=reading[2], engaged=reading[3]))
         return out
 
     def connections(self) -> list[pb.Connection]:
