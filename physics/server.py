@@ -221,53 +221,60 @@ class PhysicsServer:
             self.model.actuator_forcerange[act] = (-limit, limit)
 
     # -- the loop -------------------------------------------------------------
-    def wait_for_participants(self) -> None:
-        deadline = time.monotonic() + self.start_timeout_s
+    def _wait(self, done: Callable[[], bool], timeout_s: float, timeout_error: Callable[[], str],
+              while_waiting: Callable[[], None] | None = None) -> bool:
+        """Wait under the lock until ``done()``; False if aborted, RunError on time-out."""
+        deadline = time.monotonic() + timeout_s
         with self._cond:
-            while not (self.live >= self.expected and (self.recorder_live or not self.expect_recorder)
-                       and (self.supervisor_live or not self.expect_supervisor)):
+            while not done():
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    missing = sorted(self.expected - self.live)
-                    raise RunError(
-                        f"timed out after {self.start_timeout_s:.0f} s waiting for modules "
-                        f"{missing}{' and the recorder' if not self.recorder_live and self.expect_recorder else ''}"
-                        "; check that their processes started (see their log lines above)")
-                if time.monotonic() - self._last_status > STATUS_PERIOD_S:
+                    raise RunError(timeout_error())
+                if self.abort.is_set():
+                    return False
+                if while_waiting is not None:
                     self._cond.release()
                     try:
-                        self._publish_status("waiting for modules")
+                        while_waiting()
                     finally:
                         self._cond.acquire()
-                if self.abort.is_set():
-                    raise RunError("interrupted while waiting for modules")
                 self._cond.wait(timeout=min(left, 0.1))
+        return True
+
+    def wait_for_participants(self) -> None:
+        def everyone() -> bool:
+            return (self.live >= self.expected
+                    and (self.recorder_live or not self.expect_recorder)
+                    and (self.supervisor_live or not self.expect_supervisor))
+
+        def missing() -> str:
+            others = [name for name, live, expected in (
+                ("the recorder", self.recorder_live, self.expect_recorder),
+                ("the supervisor", self.supervisor_live, self.expect_supervisor))
+                if expected and not live]
+            return (f"timed out after {self.start_timeout_s:.0f} s waiting for modules "
+                    f"{sorted(self.expected - self.live)}"
+                    f"{''.join(' and ' + o for o in others)}; check that their processes "
+                    "started (see their log lines above)")
+
+        def keep_telling() -> None:
+            if time.monotonic() - self._last_status > STATUS_PERIOD_S:
+                self._publish_status("waiting for modules")
+
+        if not self._wait(everyone, self.start_timeout_s, missing, keep_telling):
+            raise RunError("interrupted while waiting for modules")
 
     def _wait_supervisor(self) -> None:
         """Lockstep: stay within ``ack_lag`` ticks of the supervisor's last ACK."""
-        deadline = time.monotonic() + self.barrier_timeout_s
-        with self._cond:
-            while self.supervisor_live and self.tick - self.acked_tick > self.ack_lag:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise RunError(f"the supervisor did not acknowledge tick "
-                                   f"{self.tick - self.ack_lag} within {self.barrier_timeout_s:.0f} s")
-                if self.abort.is_set():
-                    return
-                self._cond.wait(timeout=min(left, 0.1))
+        self._wait(lambda: not self.supervisor_live or self.tick - self.acked_tick <= self.ack_lag,
+                   self.barrier_timeout_s,
+                   lambda: f"the supervisor did not acknowledge tick {self.tick - self.ack_lag} "
+                           f"within {self.barrier_timeout_s:.0f} s")
 
     def _wait_barrier(self) -> None:
-        deadline = time.monotonic() + self.barrier_timeout_s
-        with self._cond:
-            while not self.live <= set(self.drives):
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    missing = sorted(self.live - set(self.drives))
-                    raise RunError(f"modules {missing} did not answer tick {self.tick} within "
-                                   f"{self.barrier_timeout_s:.0f} s")
-                if self.abort.is_set():
-                    return
-                self._cond.wait(timeout=min(left, 0.1))
+        self._wait(lambda: self.live <= set(self.drives), self.barrier_timeout_s,
+                   lambda: f"modules {sorted(self.live - set(self.drives))} did not answer tick "
+                           f"{self.tick} within {self.barrier_timeout_s:.0f} s")
 
     def _should_stop(self) -> bool:
         if self.abort.is_set():
