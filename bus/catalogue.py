@@ -182,6 +182,15 @@ MISSION = Topic(
         CanField("seq", 16),
     )),
 )
+ELECTION = Topic(
+    "election", Plane.BUS, "election", pb.Election, None,
+    CanLayout(0x02, ("src",), (     # the highest priority after none
+        CanField("epoch", 16),
+        CanField("leader", 8),
+        CanField("live_count", 8),
+        CanField("seq", 16),
+    )),
+)
 SLOT_ASSIGN = Topic(
     "slot_assign", Plane.BUS, "slot_assign/{module}", pb.SlotAssign, None,
     CanLayout(0x30, ("src", "target_module"), (
@@ -251,7 +260,7 @@ SIM_CONTROL = Topic("sim_control", Plane.SIM, "control", pb.SimControl)
 TRUTH = Topic("truth", Plane.TRUTH, "state", pb.Truth, _truth_finite)
 
 TOPICS: tuple[Topic, ...] = (
-    JOINT_STATE, JOINT_COMMAND, MISSION, SLOT_ASSIGN, SLOT_SYNC, IR_SAMPLES,
+    JOINT_STATE, JOINT_COMMAND, MISSION, ELECTION, SLOT_ASSIGN, SLOT_SYNC, IR_SAMPLES,
     LATCH_COMMAND, LATCH_REPORT, FACE_CONTACT, SENSE, DRIVE, SIM_STATUS, SIM_CONTROL, TRUTH,
 )
 

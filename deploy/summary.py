@@ -8,7 +8,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from coordinator.election import elect
 from deploy.supervisor import Evaluation, Supervisor
 from physics.scenario import Scenario
 
@@ -40,7 +39,6 @@ def build_summary(scenario: Scenario, transport: str, mode: str, wall_time_s: fl
                   processes: list[ProcessInfo]) -> dict[str, Any]:
     fields = supervisor.summary_fields()
     sim = fields.pop("sim_time_s")
-    election = elect(scenario.module_ids)
     return {
         "summary_version": SUMMARY_VERSION,
         "scenario": scenario.name,
@@ -57,7 +55,6 @@ def build_summary(scenario: Scenario, transport: str, mode: str, wall_time_s: fl
         "failure": evaluation.failure,
         "processes": [{"role": p.role, "module_id": p.module_id, "pid": p.pid,
                        "exit_status": p.exit_status} for p in processes],
-        "coordinator": {"module_id": election.leader, "epoch": election.epoch, "elections": 1},
         # Docking phases and discovered topology arrive with the coordinator's
         # docking state machine and topology discovery; until then, none ran.
         "phases": [],

@@ -13,7 +13,7 @@ import threading
 from dataclasses import dataclass, field
 from typing import Any
 
-from bus.catalogue import MISSION, SIM_CONTROL, SIM_STATUS, TRUTH, liveliness_key
+from bus.catalogue import ELECTION, MISSION, SIM_CONTROL, SIM_STATUS, TRUTH, liveliness_key
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
 from deploy.progress import Progress
@@ -50,9 +50,11 @@ class Supervisor:
         self.first_truth: pb.Truth | None = None
         self.last_truth: pb.Truth | None = None
         self.stop_requested = False
+        self.terms: dict[int, int] = {}     # epoch -> leader, as announced on the bus
         self.finished = threading.Event()
         self._lock = threading.Lock()
         node.subscribe(MISSION, self._on_mission)
+        node.subscribe(ELECTION, lambda m, k: self.terms.setdefault(m.epoch, m.leader))
         node.subscribe(SIM_STATUS, self._on_status)
         node.subscribe(TRUTH, self._on_truth)
         self.token = node.token(liveliness_key(scenario.robot, "supervisor", 0))
@@ -132,10 +134,19 @@ class Supervisor:
                               f"from its commanded angle (tolerance {task.tolerance_deg:g})", joints)
         return Evaluation(True, "", joints)
 
+    def coordinator_fields(self) -> dict[str, Any]:
+        """Who coordinated, as the robot announced it (brief, section 8)."""
+        if not self.terms:
+            return {"module_id": None, "epoch": 0, "elections": 0, "terms": []}
+        last = max(self.terms)
+        return {"module_id": self.terms[last], "epoch": last, "elections": len(self.terms),
+                "terms": [{"epoch": e, "leader": self.terms[e]} for e in sorted(self.terms)]}
+
     def summary_fields(self) -> dict[str, Any]:
         status = self.status
         mission = self.mission
         return {
+            "coordinator": self.coordinator_fields(),
             "sim_time_s": status.sim_time_s if status else 0.0,
             "sim_wall_time_s": status.wall_time_s if status else 0.0,
             "stop_reason": status.detail if status else "",

@@ -23,10 +23,14 @@ class RobotBusPort:
         self.node = node
         self.lockstep = lockstep
         self._rx_stamp = rx_stamp or (lambda bus_ns: bus_ns)
+        self._listening: set[tuple[str, str | None]] = set()
         self._pending: list[tuple[int, int, int, Topic, Message]] = []
 
     def listen(self, topic: Topic, keyexpr: str | None = None) -> None:
-        """Start receiving ``topic`` (narrowed to ``keyexpr``) into this port."""
+        """Start receiving ``topic`` (narrowed to ``keyexpr``) into this port; once per pair."""
+        if (topic.name, keyexpr) in self._listening:
+            return
+        self._listening.add((topic.name, keyexpr))
         self.node.subscribe(topic, lambda msg, key: self._deliver(topic, msg), keyexpr)
 
     def _deliver(self, topic: Topic, msg: Message) -> None:

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import logging
 
-from bus.catalogue import (JOINT_COMMAND, LATCH_COMMAND, SENSE, SIM_STATUS, SLOT_ASSIGN, SLOT_SYNC,
-                           liveliness_key)
+from bus.catalogue import (ELECTION, JOINT_COMMAND, LATCH_COMMAND, SENSE, SIM_STATUS, SLOT_ASSIGN,
+                           SLOT_SYNC, liveliness_key)
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
-from coordinator.election import elect
+from coordinator.election import Election, Elector
 from coordinator.role import CoordinatorRole
 from modules.config import ModuleConfig
 from modules.emulated import EmulatedSegment
@@ -36,15 +36,18 @@ class ModuleRuntime:
         self.talk = FaceTalk(fw.module_id, fw.generation, self.port)
         self._window_end_ns: int | None = None
         self._last_local_ns: int | None = None
-        self.election = elect(fw.robot_module_ids)
-        self.coordinator = (CoordinatorRole(fw, self.election, self.port)
-                            if self.election.leader == fw.module_id else None)
+        self.elector = Elector(fw.robot_module_ids)
+        self.coordinator: CoordinatorRole | None = None
+        self._announce = False
+        self._take_role(self.elector.term)
         self.finished = False
         self.ticks = 0
         self.port.listen(JOINT_COMMAND, JOINT_COMMAND.key(fw.robot, module=fw.module_id))
         self.port.listen(SLOT_ASSIGN)   # every face's slot: who emits when
         self.port.listen(SLOT_SYNC)
         self.port.listen(LATCH_COMMAND, LATCH_COMMAND.key(fw.robot, module=fw.module_id))
+        self.port.listen(ELECTION)
+        node.watch(liveliness_key(fw.robot, "module", "*"), self._on_token)
         node.subscribe(SIM_STATUS, self._on_status)
         node.subscribe(SENSE, self._on_sense, SENSE.key(fw.robot, module=fw.module_id))
         # Declared last: whoever sees the token can count on the subscriptions.
@@ -56,8 +59,13 @@ class ModuleRuntime:
         self.ir.receive(self.hw.ir.levels())
         messages = self.port.receive(sense.header.stamp_ns)
         for topic, msg in messages:
-            if topic is SLOT_ASSIGN or topic is SLOT_SYNC:
+            if topic is ELECTION and self.elector.observe(Election(msg.leader, msg.epoch)):
+                self._take_role(self.elector.term)
+            elif topic is SLOT_ASSIGN or topic is SLOT_SYNC:
                 self.ir.handle(topic, msg, self.port.rx_local_ns(msg))
+        new_term = self.elector.tick()
+        if new_term is not None:
+            self._take_role(new_term)
         self.firmware.tick(messages)
         now = self.hw.clock.now()
         for topic, msg in messages:
@@ -65,10 +73,32 @@ class ModuleRuntime:
         self.latches.tick(now, self.hw.latches)
         self.talk.tick(now, self.hw.link)
         if self.coordinator is not None:
+            if self._announce:
+                self.port.send(ELECTION, pb.Election(epoch=self.elector.term.epoch,
+                                                     leader=self.module_id,
+                                                     live_count=len(self.elector.live)))
+                self._announce = False
             self.coordinator.tick(now, messages)
         self._plan_ir(sense.period_ns)
         self.hw.flush()
         self.ticks += 1
+
+    def _on_token(self, key: str, alive: bool) -> None:
+        ident = key.rsplit("/", 1)[-1]
+        if ident.isdigit():
+            self.elector.token(int(ident), alive)
+
+    def _take_role(self, term: Election) -> None:
+        """Fence older terms everywhere; become (or stop being) the coordinator."""
+        for part in (self.firmware, self.ir, self.latches):
+            part.epoch = max(part.epoch, term.epoch)
+        if term.leader == self.module_id:
+            # Nothing survives from a dead coordinator's memory: the role
+            # starts afresh and rebuilds what it needs from the bus.
+            self.coordinator = CoordinatorRole(self.config.firmware, term, self.port)
+            self._announce = True
+        else:
+            self.coordinator = None
 
     def _plan_ir(self, period_ns: int) -> None:
         """Plan the IR of the coming tick: from where the last window ended to one tick on."""
