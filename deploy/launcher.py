@@ -133,6 +133,7 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
                      f"{len(scenario.module_ids)} modules{', recorder' if record else ''}; "
                      f"router at {endpoint}")
         stopping = False
+        reported: list[Child] = []
         while physics.popen.poll() is None:
             if interrupted.is_set() and not stopping:
                 stopping, failure = True, "interrupted (Ctrl-C)"
@@ -140,7 +141,16 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
                 progress.say("interrupted: stopping every process")
                 _stop_children([physics], GRACE_S)
                 break
-            dead = [c for c in children if c is not physics and c.popen.poll() is not None]
+            dead = [c for c in children if c is not physics and c.popen.poll() is not None
+                    and c not in reported]
+            survivable = [c for c in dead if c.role == "module"
+                          and scenario.task.on_module_loss == "continue"]
+            for c in survivable:
+                reported.append(c)
+                progress.say(f"{c.label} (pid {c.popen.pid}) exited with status "
+                             f"{c.popen.returncode}; the robot goes on without it "
+                             "(on_module_loss = \"continue\")")
+            dead = [c for c in dead if c not in survivable]
             if dead and not stopping and not supervisor.finished.is_set():
                 c = dead[0]
                 stopping = True

@@ -106,6 +106,10 @@ class Task:
     targets_deg: dict[int, float] = field(default_factory=dict)
     tolerance_deg: float = 1.0
     max_speed_deg_s: float = 45.0
+    # What the launcher does when a module's process dies: "end" the run
+    # (report and stop), or "continue" (the robot elects a new coordinator
+    # if it must, and goes on without that module).
+    on_module_loss: str = "end"
 
 
 @dataclass(frozen=True)
@@ -151,6 +155,7 @@ _TIME_KEYS = {f for f in TimeSettings.__dataclass_fields__}
 _TASK_KEYS = {f for f in Task.__dataclass_fields__}
 _ERROR_KEYS = {f for f in ErrorSettings.__dataclass_fields__}
 TASK_KINDS = ("scripted_motion",)
+MODULE_LOSS = ("end", "continue")
 
 
 class _Reader:
@@ -397,6 +402,10 @@ def _parse_task(path: str, table: dict[str, Any], ids: list[int], joint_limit: f
             raise r.error(f"targets_deg.{key}", f"{value:g} exceeds the joint limit {joint_limit:g}",
                           "keep targets within joint_limit_deg")
         targets[int(key)] = float(value)
-    return Task(kind=kind, targets_deg=targets,
+    on_loss = r.get("on_module_loss", str, "end")
+    if on_loss not in MODULE_LOSS:
+        raise r.error("on_module_loss", f"unknown policy {on_loss!r}",
+                      f"use one of: {', '.join(MODULE_LOSS)}")
+    return Task(kind=kind, targets_deg=targets, on_module_loss=on_loss,
                 tolerance_deg=r.number("tolerance_deg", 1.0, positive=True),
                 max_speed_deg_s=r.number("max_speed_deg_s", 45.0, positive=True))

@@ -229,3 +229,34 @@ def test_garbage_on_the_bus_is_counted_logged_once_and_dropped(tmp_path: Path) -
     assert "schema version 42" in log and "nan" in log.lower()
     assert "out-of-range angle" in log
     assert not _wait_gone(children, 1.0)
+
+
+def test_sigkill_of_the_coordinator_elects_another_and_the_task_goes_on(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        polybot_cmd("run", str(TEST_SCENARIOS / "lose_coordinator.toml"), "--transport", "zenoh",
+                    "--out", str(out)), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not _running(out):
+            time.sleep(0.1)
+        children = psutil.Process(proc.pid).children(recursive=True)
+        coordinator = next(p for p in children if "module-1.json" in " ".join(p.cmdline()))
+        coordinator.kill()
+        stdout, stderr = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert not _wait_gone(children, 1.0)
+    assert proc.returncode == 0, stdout + stderr
+    assert re.search(rf"module 1 \(pid {coordinator.pid}\) exited with status -9; the robot goes on",
+                     stderr), stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["success"] is True
+    assert summary["coordinator"]["elections"] == 2
+    assert summary["coordinator"]["terms"] == [{"epoch": 1, "leader": 1},
+                                               {"epoch": 2, "leader": 2}]
+    assert summary["mission"]["epoch"] == 2
+    dead = next(p for p in summary["processes"] if p["module_id"] == 1)
+    assert dead["exit_status"] == -9
