@@ -23,6 +23,7 @@ bench: $(STAMP)
 	$(PY) bench/realtime_factor.py
 	$(PY) bench/physics_tick.py
 	$(PY) bench/hardware_figures.py
+	$(PY) bench/ik.py
 
 # Regenerate the protobuf code after editing bus/proto/polybot.proto.
 proto: $(STAMP)
