@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 import time
 import uuid
 
@@ -97,6 +99,18 @@ def test_interface_slop_is_seeded_small_and_keeps_a_planar_robot_planar() -> Non
         assert abs(axis[2]) == pytest.approx(1.0, abs=1e-12)
 
 
+@contextmanager
+def local_nodes(n: int, robot: str = "t") -> Iterator[list[Node]]:
+    """``n`` nodes on one private local channel, closed afterwards."""
+    channel = uuid.uuid4().hex
+    nodes = [Node(open_transport("local", channel=channel), robot, i) for i in range(n)]
+    try:
+        yield nodes
+    finally:
+        for node in nodes:
+            node.close()
+
+
 class FakeModule:
     """Answers every Sense with a fixed setpoint, like a firmware that holds a pose."""
 
@@ -115,9 +129,7 @@ class FakeModule:
 
 def test_lockstep_runs_every_tick_with_every_module_and_applies_drives() -> None:
     sc = scenario(["segment", "segment"], planar=True)
-    channel = uuid.uuid4().hex
-    nodes = [Node(open_transport("local", channel=channel), "t", i) for i in range(3)]
-    try:
+    with local_nodes(3) as nodes:
         mods = [FakeModule(nodes[1], 1, 0.3), FakeModule(nodes[2], 2, -0.2)]
         server = PhysicsServer(nodes[0], sc, "lockstep")
         server.run()
@@ -127,16 +139,11 @@ def test_lockstep_runs_every_tick_with_every_module_and_applies_drives() -> None
         q = server.data.qpos
         assert q[server.index.joint_qpos[1]] == pytest.approx(0.3, abs=0.01)
         assert q[server.index.joint_qpos[2]] == pytest.approx(-0.2, abs=0.01)
-    finally:
-        for n in nodes:
-            n.close()
 
 
 def test_a_module_that_goes_away_leaves_the_barrier_and_its_motor_holds() -> None:
     sc = scenario(["segment", "segment"], planar=True)
-    channel = uuid.uuid4().hex
-    nodes = [Node(open_transport("local", channel=channel), "t", i) for i in range(3)]
-    try:
+    with local_nodes(3) as nodes:
         mods = [FakeModule(nodes[1], 1, 0.3), FakeModule(nodes[2], 2, -0.2)]
         server = PhysicsServer(nodes[0], sc, "lockstep")
         server.on_tick = lambda tick: nodes[2].close() if tick == 10 else None
@@ -144,23 +151,15 @@ def test_a_module_that_goes_away_leaves_the_barrier_and_its_motor_holds() -> Non
         assert mods[1].ticks == list(range(10))
         assert len(mods[0].ticks) == server.tick
         assert server.data.qpos[server.index.joint_qpos[2]] == pytest.approx(-0.2, abs=0.01)
-    finally:
-        for n in nodes:
-            n.close()
 
 
 def test_a_silent_module_times_the_barrier_out_with_a_clear_error() -> None:
     sc = scenario(["segment"], planar=True)
-    channel = uuid.uuid4().hex
-    nodes = [Node(open_transport("local", channel=channel), "t", i) for i in range(2)]
-    try:
+    with local_nodes(2) as nodes:
         nodes[1].token(liveliness_key("t", "module", 1))  # alive, but never answers
         server = PhysicsServer(nodes[0], sc, "lockstep", barrier_timeout_s=0.3)
         with pytest.raises(RunError, match=r"modules \[1\] did not answer tick 0"):
             server.run()
-    finally:
-        for n in nodes:
-            n.close()
 
 
 def test_missing_modules_time_out_at_start() -> None:
@@ -176,10 +175,8 @@ def test_missing_modules_time_out_at_start() -> None:
 
 def test_realtime_mode_keeps_to_the_wall_clock() -> None:
     sc = scenario(["segment"], planar=True, max_duration_s=0.5)
-    channel = uuid.uuid4().hex
-    nodes = [Node(open_transport("local", channel=channel), "t", i) for i in range(3)]
     statuses: list[pb.SimStatus] = []
-    try:
+    with local_nodes(3) as nodes:
         FakeModule(nodes[1], 1, 0.1)
         nodes[2].subscribe(SIM_STATUS, lambda m, k: statuses.append(m))
         server = PhysicsServer(nodes[0], sc, "realtime")
@@ -189,16 +186,11 @@ def test_realtime_mode_keeps_to_the_wall_clock() -> None:
         assert wall == pytest.approx(0.5, abs=0.15)
         assert statuses[-1].state == pb.SIM_FINISHED
         assert statuses[-1].real_time_factor == pytest.approx(1.0, abs=0.3)
-    finally:
-        for n in nodes:
-            n.close()
 
 
 def test_stop_request_ends_the_run_at_its_stamp() -> None:
     sc = scenario(["segment"], planar=True)
-    channel = uuid.uuid4().hex
-    nodes = [Node(open_transport("local", channel=channel), "t", i) for i in range(3)]
-    try:
+    with local_nodes(3) as nodes:
         FakeModule(nodes[1], 1, 0.0)
         server = PhysicsServer(nodes[0], sc, "lockstep")
 
@@ -213,16 +205,11 @@ def test_stop_request_ends_the_run_at_its_stamp() -> None:
         server.run()
         assert server.sim_time_s == pytest.approx(0.2)
         assert not server.stop_late
-    finally:
-        for n in nodes:
-            n.close()
 
 
 def test_abort_from_another_thread_stops_promptly() -> None:
     sc = scenario(["segment"], planar=True, max_duration_s=60)
-    channel = uuid.uuid4().hex
-    nodes = [Node(open_transport("local", channel=channel), "t", i) for i in range(2)]
-    try:
+    with local_nodes(2) as nodes:
         FakeModule(nodes[1], 1, 0.0)
         server = PhysicsServer(nodes[0], sc, "realtime")
         threading.Timer(0.2, server.abort.set).start()
@@ -230,17 +217,12 @@ def test_abort_from_another_thread_stops_promptly() -> None:
         server.run()
         assert time.monotonic() - t0 < 1.0
         assert server.stop_reason == "interrupted"
-    finally:
-        for n in nodes:
-            n.close()
 
 
 def test_encoder_counts_follow_the_joint() -> None:
     sc = scenario(["segment"], planar=True)
-    channel = uuid.uuid4().hex
-    nodes = [Node(open_transport("local", channel=channel), "t", i) for i in range(2)]
     senses: list[pb.Sense] = []
-    try:
+    with local_nodes(2) as nodes:
         mod = FakeModule(nodes[1], 1, 0.5)
         nodes[1].subscribe(SENSE, lambda m, k: senses.append(m))
         server = PhysicsServer(nodes[0], sc, "lockstep")
@@ -248,9 +230,6 @@ def test_encoder_counts_follow_the_joint() -> None:
         cpr = sc.generation.encoder_counts_per_rev
         assert senses[-1].encoder_counts == pytest.approx(0.5 * cpr / (2 * math.pi), abs=20)
         assert senses[0].encoder_counts == 0 and mod.ticks[0] == 0
-    finally:
-        for n in nodes:
-            n.close()
 
 
 @pytest.mark.parametrize("planar", [True, False])
@@ -262,9 +241,7 @@ def test_a_24_segment_g2_chain_holds_itself_only_when_planar(planar: bool) -> No
            "chain": [{"name": "c", "links": ["segment"] * 24,
                       "base_rpy_deg": [0, 0, 0] if planar else [90, 0, 0]}]}
     sc = parse_scenario(raw)
-    channel = uuid.uuid4().hex
-    nodes = [Node(open_transport("local", channel=channel), "t", i) for i in range(25)]
-    try:
+    with local_nodes(25) as nodes:
         for m in range(1, 25):
             FakeModule(nodes[m], m, 0.0)
         server = PhysicsServer(nodes[0], sc, "lockstep")
@@ -278,18 +255,13 @@ def test_a_24_segment_g2_chain_holds_itself_only_when_planar(planar: bool) -> No
         else:
             assert moved > 0.3, f"the tip only sagged {moved * 1000:.0f} mm"
             assert max(torques) == pytest.approx(sc.generation.torque_limit, rel=1e-6)
-    finally:
-        for n in nodes:
-            n.close()
 
 
 def test_backlash_and_encoder_bias_make_the_encoder_disagree_with_the_joint() -> None:
     errors = {"encoder_bias_deg": 0.5, "backlash_deg": 1.0, "slop_deg": 0, "slop_mm": 0}
     sc = scenario(["segment"], planar=True, errors=errors, seed=3)
-    channel = uuid.uuid4().hex
-    nodes = [Node(open_transport("local", channel=channel), "t", i) for i in range(2)]
     senses: list[pb.Sense] = []
-    try:
+    with local_nodes(2) as nodes:
         FakeModule(nodes[1], 1, 0.3)
         nodes[1].subscribe(SENSE, lambda m, k: senses.append(m))
         server = PhysicsServer(nodes[0], sc, "lockstep")
@@ -301,6 +273,3 @@ def test_backlash_and_encoder_bias_make_the_encoder_disagree_with_the_joint() ->
         assert sensed == pytest.approx(0.3, abs=2 * math.pi / cpr)   # the servo closes on it
         # approached from below: the output trails the motor by half the play
         assert true == pytest.approx(0.3 - hw.encoder_bias_rad - hw.backlash_rad / 2, abs=2e-3)
-    finally:
-        for n in nodes:
-            n.close()
