@@ -7,11 +7,16 @@ import signal
 import subprocess
 import sys
 import time
+import uuid
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import psutil
 import pytest
+
+from bus.node import Node
+from bus.transport import open_transport
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"
@@ -57,3 +62,15 @@ def run_polybot(*args: str, timeout: float = 120.0) -> subprocess.CompletedProce
         proc.communicate()
         raise
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
+@contextmanager
+def local_nodes(n: int, robot: str = "t") -> Iterator[list[Node]]:
+    """``n`` nodes on one private local channel, closed afterwards."""
+    channel = uuid.uuid4().hex
+    nodes = [Node(open_transport("local", channel=channel), robot, i) for i in range(n)]
+    try:
+        yield nodes
+    finally:
+        for node in nodes:
+            node.close()

@@ -3,20 +3,18 @@
 from __future__ import annotations
 
 import math
-import uuid
 
 import pytest
 
 from bus.catalogue import JOINT_COMMAND, JOINT_STATE
-from bus.node import Node
 from bus.proto import polybot_pb2 as pb
-from bus.transport import open_transport
 from coordinator.election import Election, Elector, elect
 from deploy.flash import module_configs
 from deploy.supervisor import Supervisor
 from modules.runtime import ModuleRuntime
 from physics.scenario import parse_scenario
 from physics.server import PhysicsServer
+from tests.conftest import local_nodes
 
 
 def test_lowest_live_id_wins_and_each_election_opens_a_new_term() -> None:
@@ -42,10 +40,8 @@ def test_the_coordinator_dies_another_takes_over_and_old_commands_are_refused() 
         "chain": [{"name": "arm", "links": ["segment"] * 3}],
         "task": {"targets_deg": {"2": 20, "3": -15}, "max_speed_deg_s": 20},
     })
-    channel = uuid.uuid4().hex
-    nodes = [Node(open_transport("local", channel=channel), "elect", i) for i in range(6)]
     states: dict[int, pb.JointState] = {}
-    try:
+    with local_nodes(6, "elect") as nodes:
         sup = Supervisor(nodes[4], sc)
         nodes[5].subscribe(JOINT_STATE, lambda m, k: states.__setitem__(m.header.src, m))
         modules = {c.firmware.module_id: ModuleRuntime(nodes[c.firmware.module_id], c)
@@ -62,9 +58,6 @@ def test_the_coordinator_dies_another_takes_over_and_old_commands_are_refused() 
 
         server.on_tick = script
         server.run()
-    finally:
-        for n in nodes:
-            n.close()
     coordinator = sup.coordinator_fields()
     assert coordinator["elections"] == 2
     assert coordinator["terms"] == [{"epoch": 1, "leader": 1}, {"epoch": 2, "leader": 2}]

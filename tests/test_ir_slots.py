@@ -9,19 +9,17 @@ up whatever is lit.
 
 from __future__ import annotations
 
-import uuid
 
 import pytest
 
 from bus.catalogue import IR_SAMPLES, SLOT_ASSIGN, SLOT_SYNC
-from bus.node import Node
 from bus.proto import polybot_pb2 as pb
-from bus.transport import open_transport
 from deploy.flash import module_configs
 from modules.runtime import ModuleRuntime
 from physics.scenario import parse_scenario
 from physics.server import PhysicsServer
 from physics.variation import module_hardware
+from tests.conftest import local_nodes
 
 N_SLOTS, SLOT_US = 8, 8000
 CYCLE_NS = N_SLOTS * SLOT_US * 1000
@@ -42,10 +40,8 @@ def facing_g3(seed: int, duration_s: float):
 def run_slots(seed: int, duration_s: float, sync_every_s: float | None):
     """Run with slots 0 and 1 for the two docking faces; return every IR sample set."""
     sc = facing_g3(seed, duration_s)
-    channel = uuid.uuid4().hex
-    nodes = [Node(open_transport("local", channel=channel), "ir", i) for i in range(4)]
     sets: list[pb.IrSampleSet] = []
-    try:
+    with local_nodes(4, "ir") as nodes:
         driver = nodes[3]
         driver.subscribe(IR_SAMPLES, lambda m, k: sets.append(m))
         for config in module_configs(sc):
@@ -67,9 +63,6 @@ def run_slots(seed: int, duration_s: float, sync_every_s: float | None):
 
         server.on_tick = drive
         server.run()
-    finally:
-        for n in nodes:
-            n.close()
     return sets
 
 

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import math
 import threading
-from collections.abc import Iterator
-from contextlib import contextmanager
 import time
 import uuid
 
@@ -21,6 +19,7 @@ from bus.transport import open_transport
 from physics.model import build_model
 from physics.scenario import parse_scenario
 from physics.server import PhysicsServer
+from tests.conftest import local_nodes
 
 
 PERFECT = {"encoder_bias_deg": 0, "backlash_deg": 0, "slop_deg": 0, "slop_mm": 0}
@@ -97,18 +96,6 @@ def test_interface_slop_is_seeded_small_and_keeps_a_planar_robot_planar() -> Non
     for anchor, axis in planar:
         assert anchor[2] == pytest.approx(0.0, abs=1e-12)
         assert abs(axis[2]) == pytest.approx(1.0, abs=1e-12)
-
-
-@contextmanager
-def local_nodes(n: int, robot: str = "t") -> Iterator[list[Node]]:
-    """``n`` nodes on one private local channel, closed afterwards."""
-    channel = uuid.uuid4().hex
-    nodes = [Node(open_transport("local", channel=channel), robot, i) for i in range(n)]
-    try:
-        yield nodes
-    finally:
-        for node in nodes:
-            node.close()
 
 
 class FakeModule:
