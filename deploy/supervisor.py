@@ -47,7 +47,6 @@ class Supervisor:
         self.progress = progress or Progress(enabled=False)
         self.mission: pb.MissionStatus | None = None
         self.status: pb.SimStatus | None = None
-        self.first_truth: pb.Truth | None = None
         self.last_truth: pb.Truth | None = None
         self.stop_requested = False
         self.terms: dict[int, int] = {}     # epoch -> leader, as announced on the bus
@@ -89,8 +88,6 @@ class Supervisor:
             self.finished.set()
 
     def _on_truth(self, msg: pb.Truth, key: str) -> None:
-        if self.first_truth is None:
-            self.first_truth = msg
         self.last_truth = msg
         # Truth is the physics server's heartbeat: everything the robot sent
         # before it has reached this supervisor (one router, FIFO links), so

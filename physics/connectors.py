@@ -13,6 +13,7 @@ between plates of a connected pair or within ``IR_MESSAGE_GAP_M``.
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 
@@ -26,6 +27,8 @@ from physics.optics import intensity_matrix
 from physics.plates import Plate, candidate_pairs, plate_body, plate_site
 from physics.scenario import Scenario
 from physics.weld import WeldManager, body_geoms, normal_force_between, weld_name
+
+log = logging.getLogger("polybot.physics")
 
 IR_MESSAGE_GAP_M = 0.005        # "within a few millimetres" (issue 3); assumed 5 mm
 OVERLAP_M = 0.005               # a negative gap beyond this is a plate behind the other, not on it
@@ -63,7 +66,6 @@ class ConnectorBank:
                 a, b, weld_name(plate_site(a), plate_site(b)),
                 Connector(self.generation, rng, self.capture, self.latches[a], self.latches[b]),
                 body_geoms(model, plate_body(a)), body_geoms(model, plate_body(b))))
-        self.events: list[str] = []
         self._sent: dict[Plate, tuple[float, float, float, bool]] = {}
 
     def _pose(self, plate: Plate):
@@ -105,11 +107,11 @@ class ConnectorBank:
             stepped.update((pair.a, pair.b))
             if st.latched_now:
                 self.welds.activate(pair.weld, orientation=st.orientation)
-                self.events.append(f"{stamp_s:.2f} s: {pair.a} latched to {pair.b} "
-                                   f"(orientation {st.orientation})")
+                log.info("%.2f s: plate %s latched to %s (orientation %d)", stamp_s, pair.a,
+                         pair.b, st.orientation)
             if st.unlatched_now:
                 self.welds.deactivate(pair.weld)
-                self.events.append(f"{stamp_s:.2f} s: {pair.a} unlatched from {pair.b}")
+                log.info("%.2f s: plate %s unlatched from %s", stamp_s, pair.a, pair.b)
         for plate, latch in self.latches.items():
             if plate in stepped or (self.currents[plate] == 0.0 and latch.at_rest):
                 continue
