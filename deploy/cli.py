@@ -56,9 +56,9 @@ def _parser() -> argparse.ArgumentParser:
 def _cmd_run(args: argparse.Namespace) -> int:
     from physics.scenario import load_scenario
 
-    scenario = load_scenario(args.scenario).with_seed(args.seed)
     if args.seed is not None and args.seed < 0:
         raise PolybotError(f"--seed {args.seed}: seeds are >= 0; pass a non-negative seed")
+    scenario = load_scenario(args.scenario).with_seed(args.seed)
     out = args.out or Path("runs") / f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     progress = Progress(enabled=not args.quiet)
     progress.say(f"polybot: {scenario.name} ({scenario.generation.name}, "
