@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -141,8 +141,6 @@ class Scenario:
     def with_seed(self, seed: int | None) -> Scenario:
         if seed is None:
             return self
-        from dataclasses import replace
-
         return replace(self, seed=seed)
 
 
