@@ -24,7 +24,7 @@ from bus.proto import polybot_pb2 as pb
 from physics.latch import CaptureModel, Connector, SmaLatch, make_latch, mating_error
 from physics.model import ModelIndex
 from physics.optics import intensity_matrix
-from physics.plates import Plate, candidate_pairs, plate_body, plate_site
+from physics.plates import Plate, bolted_pairs, candidate_pairs, plate_body, plate_site
 from physics.scenario import Scenario
 from physics.weld import WeldManager, body_geoms, normal_force_between, weld_name
 
@@ -67,6 +67,9 @@ class ConnectorBank:
                 Connector(self.generation, rng, self.capture, self.latches[a], self.latches[b]),
                 body_geoms(model, plate_body(a)), body_geoms(model, plate_body(b))))
         self._sent: dict[Plate, tuple[float, float, float, bool]] = {}
+        self.bolted: dict[Plate, Plate] = {}
+        for a, b, _ in bolted_pairs(scenario):
+            self.bolted[a], self.bolted[b] = b, a
 
     def _pose(self, plate: Plate):
         from physics.latch import PlatePose
@@ -148,20 +151,26 @@ class ConnectorBank:
             return out  # G2's recessed parts see nothing at contact (paper III-D)
         for msg in messages:
             sender = (module, msg.face)
-            for pair in self.pairs:
-                if sender not in (pair.a, pair.b):
-                    continue
-                other = pair.b if sender == pair.a else pair.a
-                e = mating_error(self._pose(sender), self._pose(other))
-                close = (-OVERLAP_M <= e.gap_m <= IR_MESSAGE_GAP_M
-                         and e.lateral_m <= IR_MESSAGE_LATERAL_M
-                         and e.tilt_rad <= IR_MESSAGE_TILT_RAD)
-                if not (close or pair.connector.connected):
-                    continue
+            for other in self._touching(sender):
                 ps, po = self._pose(sender), self._pose(other)
                 light = intensity_matrix(self.optics[sender], (ps.position, ps.rotation),
                                          self.optics[other], (po.position, po.rotation))
                 detector = int(np.argmax(light[0]))  # the message rides on emitter 0
                 out.setdefault(other[0], []).append(
                     pb.IrMessage(face=other[1], payload=bytes(msg.payload[:4]), detector=detector))
+        return out
+
+    def _touching(self, sender: Plate) -> list[Plate]:
+        """Plates that hear ``sender``: bolted to it in its chain, connected, or within a few mm."""
+        out = [self.bolted[sender]] if sender in self.bolted else []
+        for pair in self.pairs:
+            if sender not in (pair.a, pair.b):
+                continue
+            other = pair.b if sender == pair.a else pair.a
+            e = mating_error(self._pose(sender), self._pose(other))
+            close = (-OVERLAP_M <= e.gap_m <= IR_MESSAGE_GAP_M
+                     and e.lateral_m <= IR_MESSAGE_LATERAL_M
+                     and e.tilt_rad <= IR_MESSAGE_TILT_RAD)
+            if close or pair.connector.connected:
+                out.append(other)
         return out

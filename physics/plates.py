@@ -36,3 +36,17 @@ def candidate_pairs(scenario: Scenario) -> list[tuple[Plate, Plate]]:
     """Every two free plates of different modules."""
     return [(a, b) for a, b in itertools.combinations(candidate_plates(scenario), 2)
             if a[0] != b[0]]
+
+
+def bolted_pairs(scenario: Scenario) -> list[tuple[Plate, Plate, int]]:
+    """Plates joined inside a chain: (plate B of a segment, plate A of the next, alpha / 90).
+
+    Across a passive node the plates face the node's ports, which carry no
+    IR parts, so those connections are not listed.
+    """
+    out = []
+    for chain in scenario.chains:
+        for prev, link in zip(chain.links, chain.links[1:]):
+            if prev.kind == "segment" and link.kind == "segment":
+                out.append(((prev.module_id, 1), (link.module_id, 0), link.alpha_deg // 90))
+    return out

@@ -1,0 +1,74 @@
+"""Topology from face-to-face IR reports: G3 faces name their neighbours, the chains follow."""
+
+from __future__ import annotations
+
+import pytest
+
+from bus.catalogue import FACE_CONTACT
+from coordinator.topology import Contact, Topology
+from deploy.flash import module_configs
+from modules.runtime import ModuleRuntime
+from physics.scenario import parse_scenario
+from physics.server import PhysicsServer
+from tests.conftest import local_nodes
+
+
+def contacts_of(chain_alphas: list[int]) -> list[Contact]:
+    """Both faces' reports for a chain of segments 1..n with the given connection twists."""
+    out = []
+    for i, alpha in enumerate(chain_alphas, start=1):
+        k = alpha // 90
+        out += [Contact((i, 1), (i + 1, 0), k), Contact((i + 1, 0), (i, 1), k)]
+    return out
+
+
+def test_chains_follow_confirmed_reports() -> None:
+    topo = Topology(range(1, 5))
+    for c in contacts_of([0, 90, 270]):
+        topo.report(c)
+    assert topo.chain_from(1) == [("segment", 1, 0), ("segment", 2, 0), ("segment", 3, 90),
+                                  ("segment", 4, 270)]
+    assert len(topo.connections()) == 3
+    assert topo.components() == [{1, 2, 3, 4}]
+
+
+def test_one_sided_or_disagreeing_reports_are_not_connections() -> None:
+    topo = Topology([1, 2, 3])
+    topo.report(Contact((1, 1), (2, 0), 0))
+    assert topo.connections() == [] and topo.chain_from(1) == [("segment", 1, 0)]
+    assert len(topo.connections(confirmed_only=False)) == 1
+    topo.report(Contact((2, 0), (1, 1), 1))          # the other face sees another orientation
+    assert topo.connections() == []
+    topo.report(Contact((2, 0), (1, 1), 0))
+    assert topo.chain_from(1) == [("segment", 1, 0), ("segment", 2, 0)]
+
+
+def test_a_release_that_splits_the_robot_is_detected() -> None:
+    topo = Topology([1, 2, 3])
+    for c in contacts_of([0, 0]):
+        topo.report(c)
+    assert topo.would_split((1, 1))
+    # close the loop: 3's plate B latched to 1's plate A
+    topo.report(Contact((3, 1), (1, 0), 0))
+    topo.report(Contact((1, 0), (3, 1), 0))
+    assert not topo.would_split((1, 1)), "in a loop, one release keeps the robot whole"
+    topo.forget((1, 1))
+    topo.forget((2, 0))
+    assert topo.components() == [{1, 2, 3}]
+
+
+@pytest.mark.parametrize("alphas", [[0, 0], [90, 180], [270, 90]])
+def test_firmware_reports_give_the_scenario_chain_back(alphas: list[int]) -> None:
+    """Real G3 firmware and the physics server's face-to-face IR: discovery finds the chain."""
+    sc = parse_scenario({"robot": "topo", "generation": "G3", "seed": 1,
+                         "time": {"max_duration_s": 1.5},
+                         "chain": [{"name": "c", "links": ["segment"] * 3, "alpha_deg": alphas}]})
+    topo = Topology()
+    with local_nodes(5, "topo") as nodes:
+        nodes[4].subscribe(FACE_CONTACT, lambda m, k: topo.report(Contact(
+            (m.header.src, m.face), (m.peer_module, m.peer_face), m.orientation)))
+        for c in module_configs(sc):
+            ModuleRuntime(nodes[c.firmware.module_id], c)
+        PhysicsServer(nodes[0], sc, "lockstep").run()
+    assert topo.chain_from(1) == [("segment", 1, 0), ("segment", 2, alphas[0]),
+                                  ("segment", 3, alphas[1])]
