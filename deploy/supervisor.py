@@ -13,10 +13,13 @@ import threading
 from dataclasses import dataclass, field
 from typing import Any
 
-from bus.catalogue import ELECTION, MISSION, SIM_CONTROL, SIM_STATUS, TRUTH, liveliness_key
+from bus.catalogue import (ELECTION, FACE_CONTACT, MISSION, SIM_CONTROL, SIM_STATUS, TRUTH,
+                           liveliness_key)
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
+from coordinator.topology import Contact, Topology
 from deploy.progress import Progress
+from physics.plates import bolted_pairs
 from physics.scenario import Scenario
 
 MISSION_NAMES = {pb.MISSION_UNKNOWN: "unknown", pb.MISSION_RUNNING: "running",
@@ -54,6 +57,10 @@ class Supervisor:
         self._lock = threading.Lock()
         node.subscribe(MISSION, self._on_mission)
         node.subscribe(ELECTION, lambda m, k: self.terms.setdefault(m.epoch, m.leader))
+        # What the robot reports of its own topology (G3 face-to-face IR).
+        self.topology = Topology(scenario.module_ids)
+        node.subscribe(FACE_CONTACT, lambda m, k: self.topology.report(Contact(
+            (m.header.src, m.face), (m.peer_module, m.peer_face), m.orientation)))
         node.subscribe(SIM_STATUS, self._on_status)
         node.subscribe(TRUTH, self._on_truth)
         self.token = node.token(liveliness_key(scenario.robot, "supervisor", 0))
@@ -139,11 +146,37 @@ class Supervisor:
         return {"module_id": self.terms[last], "epoch": last, "elections": len(self.terms),
                 "terms": [{"epoch": e, "leader": self.terms[e]} for e in sorted(self.terms)]}
 
+    def topology_fields(self) -> dict[str, Any]:
+        """The topology the robot reported, against the truth (brief, section 8).
+
+        G3 modules discover it by face-to-face IR; G2 cannot (its recessed IR
+        parts see nothing at contact), so a G2 robot's topology is the
+        configuration it was flashed with and is not checked here.
+        """
+        if self.scenario.generation.name != "G3":
+            return {"source": "configuration", "connections": [], "matches_truth": None}
+
+        def key(a: tuple[int, int], b: tuple[int, int], k: int) -> tuple:
+            return (min(a, b), max(a, b), k)
+
+        truth = {key(a, b, k) for a, b, k in bolted_pairs(self.scenario)}
+        if self.last_truth is not None:
+            truth |= {key((c.module_a, c.face_a), (c.module_b, c.face_b), c.orientation)
+                      for c in self.last_truth.connections if c.held}
+        found = {key(c.face, c.peer, c.orientation) for c in self.topology.connections()}
+        return {"source": "face_contacts",
+                "connections": [{"face": list(a), "peer": list(b), "orientation": k}
+                                for a, b, k in sorted(found)],
+                "chains": [[list(e) for e in self.topology.chain_from(c.segments[0].module_id)]
+                           for c in self.scenario.chains],
+                "matches_truth": found == truth}
+
     def summary_fields(self) -> dict[str, Any]:
         status = self.status
         mission = self.mission
         return {
             "coordinator": self.coordinator_fields(),
+            "topology": self.topology_fields(),
             "sim_time_s": status.sim_time_s if status else 0.0,
             "sim_wall_time_s": status.wall_time_s if status else 0.0,
             "stop_reason": status.detail if status else "",

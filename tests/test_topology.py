@@ -72,3 +72,43 @@ def test_firmware_reports_give_the_scenario_chain_back(alphas: list[int]) -> Non
         PhysicsServer(nodes[0], sc, "lockstep").run()
     assert topo.chain_from(1) == [("segment", 1, 0), ("segment", 2, alphas[0]),
                                   ("segment", 3, alphas[1])]
+
+
+G3_SNAKE = {"robot": "snake", "generation": "G3", "seed": 2, "time": {"max_duration_s": 5.0},
+            "chain": [{"name": "s", "links": ["segment"] * 4, "alpha_deg": [90, 0, 270]}],
+            "task": {"targets_deg": {"2": 10}}}
+
+
+def test_the_summary_reports_the_discovered_topology_against_the_truth(tmp_path) -> None:
+    from deploy.local_run import run_local
+
+    summary = run_local(parse_scenario(G3_SNAKE), "lockstep", tmp_path / "run").summary
+    topo = summary["topology"]
+    assert topo["source"] == "face_contacts" and topo["matches_truth"] is True
+    assert topo["chains"] == [[["segment", 1, 0], ["segment", 2, 90], ["segment", 3, 0],
+                               ["segment", 4, 270]]]
+    assert len(topo["connections"]) == 3
+
+
+def test_a_wrong_report_does_not_match_the_truth() -> None:
+    from deploy.supervisor import Supervisor
+
+    with local_nodes(1, "snake") as nodes:
+        sup = Supervisor(nodes[0], parse_scenario(G3_SNAKE))
+        for c in contacts_of([90, 0, 90]):          # the last twist is really 270
+            sup.topology.report(c)
+        assert sup.topology_fields()["matches_truth"] is False
+        for c in contacts_of([90, 0, 270]):
+            sup.topology.report(c)
+        assert sup.topology_fields()["matches_truth"] is True
+
+
+def test_a_g2_robot_is_given_its_topology_not_asked() -> None:
+    from deploy.supervisor import Supervisor
+    from physics.scenario import load_scenario
+    from tests.conftest import SCENARIOS
+
+    with local_nodes(1, "grow") as nodes:
+        sup = Supervisor(nodes[0], load_scenario(SCENARIOS / "g2_grow_arm.toml"))
+        assert sup.topology_fields() == {"source": "configuration", "connections": [],
+                                         "matches_truth": None}
