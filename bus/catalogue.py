@@ -182,6 +182,17 @@ MISSION = Topic(
         CanField("seq", 16),
     )),
 )
+PHASE = Topic(
+    "phase", Plane.BUS, "phase", pb.PhaseReport, None,
+    CanLayout(0x0A, ("src",), (
+        CanField("epoch", 16),
+        CanField("phase", 8),
+        CanField("event", 8),
+        CanField("ok", 8),
+        CanField("reason", 8),
+        CanField("seq", 16),
+    )),
+)
 ELECTION = Topic(
     "election", Plane.BUS, "election", pb.Election, None,
     CanLayout(0x02, ("src",), (     # the highest priority after none
@@ -260,7 +271,7 @@ SIM_CONTROL = Topic("sim_control", Plane.SIM, "control", pb.SimControl)
 TRUTH = Topic("truth", Plane.TRUTH, "state", pb.Truth, _truth_finite)
 
 TOPICS: tuple[Topic, ...] = (
-    JOINT_STATE, JOINT_COMMAND, MISSION, ELECTION, SLOT_ASSIGN, SLOT_SYNC, IR_SAMPLES,
+    JOINT_STATE, JOINT_COMMAND, MISSION, PHASE, ELECTION, SLOT_ASSIGN, SLOT_SYNC, IR_SAMPLES,
     LATCH_COMMAND, LATCH_REPORT, FACE_CONTACT, SENSE, DRIVE, SIM_STATUS, SIM_CONTROL, TRUTH,
 )
 

@@ -15,7 +15,7 @@ class CoordinatorRole:
     def __init__(self, config: FirmwareConfig, election: Election, port: RobotBusPort) -> None:
         self.election = election
         kind = config.task.get("kind", "scripted_motion")
-        self.task = TASKS[kind](config.task, election.epoch, port)
+        self.task = TASKS[kind](config, election.epoch, port)
         port.listen(JOINT_STATE)
 
     def tick(self, now: float, messages: list[tuple[Topic, Message]]) -> None:

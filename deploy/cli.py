@@ -16,6 +16,8 @@ from bus.errors import PolybotError, RunError
 from deploy.progress import Progress
 
 TRANSPORTS = ("local", "zenoh")
+PHASE_BOUNDS = {"long_range": "lateral <= 30 mm, roll <= 20°, pitch and yaw <= 40°, gap in the IR band",
+                "medium_range": "<= 3 mm, <= 8°"}
 MODES = ("lockstep", "realtime")
 
 
@@ -82,6 +84,17 @@ def _print_result(s: dict) -> None:
     for j in s["joints"]:
         print(f"{j['module_id']:>6}  {j['commanded_deg']:>8.2f}°  {j['final_deg']:>7.2f}°  "
               f"{j['error_deg']:>5.2f}°")
+    if s.get("phases"):
+        print(f"{'phase':<13} {'method':<19} {'start':>7} {'end':>7}  end error (ground truth)")
+        for ph in s["phases"]:
+            e = ph.get("end_error") or {}
+            err = (f"lateral {e['lateral_mm']:.1f} mm, gap {e['gap_mm']:.1f} mm, roll "
+                   f"{e['roll_deg']:.1f}°, pitch {e['pitch_deg']:.1f}°, yaw {e['yaw_deg']:.1f}°"
+                   if e else "-")
+            bound = PHASE_BOUNDS.get(ph["name"], "")
+            end = f"{ph['end_s']:.2f}" if ph.get("end_s") is not None else "-"
+            print(f"{ph['name']:<13} {ph['method']:<19} {ph['start_s']:>7.2f} {end:>7}  {err}"
+                  + (f"  (paper: {bound})" if bound else ""))
     verdict = "SUCCESS" if s["success"] else f"FAILED: {s['failure']}"
     print(f"{verdict} | sim {s['sim_time_s']:.2f} s in {s['wall_time_s']:.2f} s wall "
           f"({s['real_time_factor']:.1f}x real time), mission {s['mission']['state']}")

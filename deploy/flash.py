@@ -18,10 +18,17 @@ SETTLE_BAND_DEG = 0.5
 def module_configs(scenario: Scenario, lockstep: bool = True) -> list[ModuleConfig]:
     """One config per segment, hardware variation drawn from the scenario's seed."""
     gen = scenario.generation
-    task = {"kind": scenario.task.kind,
-            "targets_deg": {str(k): v for k, v in scenario.task.targets_deg.items()},
-            "tolerance_deg": scenario.task.tolerance_deg,
-            "max_speed_deg_s": scenario.task.max_speed_deg_s}
+    t = scenario.task
+    task = {"kind": t.kind,
+            "targets_deg": {str(k): v for k, v in t.targets_deg.items()},
+            "tolerance_deg": t.tolerance_deg,
+            "max_speed_deg_s": t.max_speed_deg_s,
+            "moving": t.moving, "target": t.target, "phases": list(t.phases),
+            "approach_gap_mm": t.approach_gap_mm, "planar": scenario.planar}
+    chains = tuple({"name": c.name, "base_position_m": list(c.base_position),
+                    "base_rpy_deg": list(c.base_rpy_deg),
+                    "links": [[link.kind, link.module_id or None, link.alpha_deg]
+                              for link in c.links]} for c in scenario.chains)
     configs = []
     hardware = module_hardware(scenario)
     for module_id in scenario.module_ids:
@@ -34,7 +41,8 @@ def module_configs(scenario: Scenario, lockstep: bool = True) -> list[ModuleConf
                 torque_limit_nm=gen.torque_limit,
                 default_speed_rad_s=math.radians(scenario.task.max_speed_deg_s),
                 settle_band_rad=math.radians(SETTLE_BAND_DEG),
-                robot_module_ids=tuple(scenario.module_ids), lockstep=lockstep, task=task),
+                robot_module_ids=tuple(scenario.module_ids), lockstep=lockstep, task=task,
+                module_length_m=gen.length, chains=chains),
             HardwareConfig(clock_offset_s=hw.clock_offset_s, clock_drift_ppm=hw.clock_drift_ppm),
         ))
     return configs

@@ -55,8 +55,6 @@ def build_summary(scenario: Scenario, transport: str, mode: str, wall_time_s: fl
         "failure": evaluation.failure,
         "processes": [{"role": p.role, "module_id": p.module_id, "pid": p.pid,
                        "exit_status": p.exit_status} for p in processes],
-        # Docking phases arrive with the coordinator's docking state machine.
-        "phases": [],
         "joints": [{"module_id": j.module_id, "commanded_deg": round(j.commanded_deg, 4),
                     "final_deg": round(j.final_deg, 4), "error_deg": round(j.error_deg, 4)}
                    for j in evaluation.joints],

@@ -13,14 +13,23 @@ import threading
 from dataclasses import dataclass, field
 from typing import Any
 
-from bus.catalogue import (ELECTION, FACE_CONTACT, MISSION, SIM_CONTROL, SIM_STATUS, TRUTH,
-                           liveliness_key)
+from bus.catalogue import (ELECTION, FACE_CONTACT, JOINT_COMMAND, MISSION, PHASE, SIM_CONTROL,
+                           SIM_STATUS, TRUTH, liveliness_key)
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
+from coordinator.kinematics import face_offset, mated_pose, nearest_orientation
 from coordinator.topology import Contact, Topology
 from deploy.progress import Progress
+from physics.latch import PlatePose, matrix_from_quat, mating_error
 from physics.plates import bolted_pairs
 from physics.scenario import Scenario
+
+PHASE_NAMES = {pb.LONG_RANGE: "long_range", pb.MEDIUM_RANGE: "medium_range",
+               pb.SHORT_RANGE: "short_range", pb.LATCH: "latch", pb.RELEASE: "release"}
+# Where long range must end (paper III and the brief, section 5): inside the
+# medium phase's acquisition region, the gap within the band the IR sees.
+ACQUISITION = {"lateral_mm": 30.0, "roll_deg": 20.0, "pitch_deg": 40.0, "yaw_deg": 40.0}
+IR_BAND_MM = {"G2": (20.0, 50.0), "G3": (10.0, 50.0)}
 
 MISSION_NAMES = {pb.MISSION_UNKNOWN: "unknown", pb.MISSION_RUNNING: "running",
                  pb.MISSION_SUCCEEDED: "succeeded", pb.MISSION_FAILED: "failed"}
@@ -57,6 +66,11 @@ class Supervisor:
         self._lock = threading.Lock()
         node.subscribe(MISSION, self._on_mission)
         node.subscribe(ELECTION, lambda m, k: self.terms.setdefault(m.epoch, m.leader))
+        self.phases: list[dict[str, Any]] = []
+        self.commanded: dict[int, float] = {}
+        node.subscribe(PHASE, self._on_phase)
+        node.subscribe(JOINT_COMMAND, lambda m, k: self.commanded.__setitem__(
+            m.target_module, math.degrees(m.angle_rad)))
         # What the robot reports of its own topology (G3 face-to-face IR).
         self.topology = Topology(scenario.module_ids)
         node.subscribe(FACE_CONTACT, lambda m, k: self.topology.report(Contact(
@@ -94,8 +108,42 @@ class Supervisor:
         if msg.state == pb.SIM_FINISHED:
             self.finished.set()
 
+    def _on_phase(self, msg: pb.PhaseReport, key: str) -> None:
+        name = PHASE_NAMES.get(msg.phase, "unknown")
+        stamp = msg.header.stamp_ns / 1e9
+        if msg.event == pb.PHASE_STARTED:
+            self.phases.append({"name": name, "method": "inverse_kinematics"
+                                if name == "long_range" else "", "start_s": stamp,
+                                "end_s": None, "ok": None, "end_error": None})
+        elif msg.event == pb.PHASE_ENDED and self.phases and self.phases[-1]["name"] == name:
+            self.phases[-1].update(end_s=stamp, ok=bool(msg.ok))
+
+    def end_error(self, truth: pb.Truth) -> dict[str, float] | None:
+        """The moving face's offset from its mated pose on the target face (brief, section 8)."""
+        task = self.scenario.task
+        poses = {(p.module_id, p.face): p for p in truth.plates}
+        if (task.moving, 1) not in poses or (task.target, 1) not in poses:
+            return None
+
+        def pose(p: pb.PlatePose) -> PlatePose:
+            return PlatePose.of((p.px, p.py, p.pz), matrix_from_quat((p.qw, p.qx, p.qy, p.qz)))
+
+        moving, target = pose(poses[(task.moving, 1)]), pose(poses[(task.target, 1)])
+        e = mating_error(target, moving)
+        k = nearest_orientation(moving.transform(), target.transform())
+        off = face_offset(moving.transform(), mated_pose(target.transform(), k))
+        roll, pitch, yaw = (abs(math.degrees(v)) for v in off[3:])
+        return {"translation_mm": round(float(math.hypot(e.gap_m, e.lateral_m)) * 1000, 3),
+                "lateral_mm": round(e.lateral_m * 1000, 3), "gap_mm": round(e.gap_m * 1000, 3),
+                "roll_deg": round(math.degrees(abs(e.roll_rad)), 3),
+                "pitch_deg": round(pitch, 3), "yaw_deg": round(yaw, 3), "orientation": k}
+
     def _on_truth(self, msg: pb.Truth, key: str) -> None:
         self.last_truth = msg
+        stamp = msg.header.stamp_ns / 1e9
+        for phase in self.phases:
+            if phase["end_s"] is not None and phase["end_error"] is None and stamp >= phase["end_s"]:
+                phase["end_error"] = self.end_error(msg)
         # Truth is the physics server's heartbeat: everything the robot sent
         # before it has reached this supervisor (one router, FIFO links), so
         # any stop request it caused is already out. Say so.
@@ -118,7 +166,8 @@ class Supervisor:
         joints = []
         if self.last_truth is not None:
             for jt in self.last_truth.joints:
-                commanded = task.targets_deg.get(jt.module_id, initial.get(jt.module_id, 0.0))
+                # what the coordinator commanded last (on the bus), or the starting angle
+                commanded = self.commanded.get(jt.module_id, initial.get(jt.module_id, 0.0))
                 joints.append(JointResult(jt.module_id, commanded, math.degrees(jt.angle_rad)))
         if aborted:
             return Evaluation(False, aborted, joints)
@@ -131,11 +180,34 @@ class Supervisor:
             if self.status is not None and self.status.detail == "max_duration_s reached":
                 why += f" before max_duration_s ({self.scenario.time.max_duration_s:g} s)"
             return Evaluation(False, why, joints)
+        if task.kind == "dock":
+            return self._evaluate_dock(joints)
         bad = [j for j in joints if j.error_deg > task.tolerance_deg]
         if bad:
             worst = max(bad, key=lambda j: j.error_deg)
             return Evaluation(False, f"module {worst.module_id} ended {worst.error_deg:.2f} deg "
                               f"from its commanded angle (tolerance {task.tolerance_deg:g})", joints)
+        return Evaluation(True, "", joints)
+
+    def _evaluate_dock(self, joints: list[JointResult]) -> Evaluation:
+        names = [p["name"] for p in self.phases]
+        missing = [ph for ph in self.scenario.task.phases if ph not in names]
+        if missing:
+            return Evaluation(False, f"the coordinator never ran {', '.join(missing)}", joints)
+        for phase in self.phases:
+            if not phase["ok"]:
+                return Evaluation(False, f"{phase['name']} ended without reaching its goal", joints)
+            err = phase["end_error"]
+            if err is None:
+                return Evaluation(False, f"no ground truth after {phase['name']} ended", joints)
+            if phase["name"] == "long_range":
+                low, high = IR_BAND_MM[self.scenario.generation.name]
+                over = [f"{k} {err[k]:.1f} > {v:g}" for k, v in ACQUISITION.items() if err[k] > v]
+                if not low <= err["gap_mm"] <= high:
+                    over.append(f"gap {err['gap_mm']:.1f} mm outside the IR band {low:g}-{high:g}")
+                if over:
+                    return Evaluation(False, "long range ended outside the acquisition region: "
+                                      + ", ".join(over), joints)
         return Evaluation(True, "", joints)
 
     def coordinator_fields(self) -> dict[str, Any]:
@@ -176,6 +248,7 @@ class Supervisor:
         mission = self.mission
         return {
             "coordinator": self.coordinator_fields(),
+            "phases": self.phases,
             "topology": self.topology_fields(),
             "sim_time_s": status.sim_time_s if status else 0.0,
             "sim_wall_time_s": status.wall_time_s if status else 0.0,

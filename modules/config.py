@@ -30,6 +30,10 @@ class FirmwareConfig:
     # so that 100 modules stay near 1,000 frames/s on a 1 Mbit/s CAN bus.
     state_every_ticks: int = 5
     task: dict[str, Any] = field(default_factory=dict)
+    # The robot's configuration, as a user flashes it (G2 cannot discover it):
+    # module length and, per chain, its base pose and links (kind, id, alpha).
+    module_length_m: float = 0.0
+    chains: tuple[dict[str, Any], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -51,6 +55,7 @@ class ModuleConfig:
         raw = json.loads(text)
         fw = dict(raw["firmware"])
         fw["robot_module_ids"] = tuple(fw["robot_module_ids"])
+        fw["chains"] = tuple(fw.get("chains", ()))
         return cls(FirmwareConfig(**fw), HardwareConfig(**raw["hardware"]))
 
     def write(self, path: Path) -> None:

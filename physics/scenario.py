@@ -104,6 +104,11 @@ class Task:
 
     kind: str = "scripted_motion"
     targets_deg: dict[int, float] = field(default_factory=dict)
+    # dock: the chain tip of module `moving` docks on the chain tip of `target`.
+    moving: int = 0
+    target: int = 0
+    phases: tuple[str, ...] = ("long_range",)
+    approach_gap_mm: float = 0.0    # 0: the middle of the generation's IR band
     tolerance_deg: float = 1.0
     max_speed_deg_s: float = 45.0
     # What the launcher does when a module's process dies: "end" the run
@@ -152,7 +157,8 @@ _CHAIN_KEYS = {"name", "base_position_mm", "base_rpy_deg", "links", "alpha_deg",
 _TIME_KEYS = {f for f in TimeSettings.__dataclass_fields__}
 _TASK_KEYS = {f for f in Task.__dataclass_fields__}
 _ERROR_KEYS = {f for f in ErrorSettings.__dataclass_fields__}
-TASK_KINDS = ("scripted_motion",)
+TASK_KINDS = ("scripted_motion", "dock")
+DOCK_PHASES = ("long_range",)   # medium_range, short_range, latch, release: issue 4
 MODULE_LOSS = ("end", "continue")
 
 
@@ -269,7 +275,7 @@ def parse_scenario(raw: dict[str, Any], path: str = "<scenario>") -> Scenario:
         raise top.error("chain[].name", "two chains share a name", "give every chain its own name")
     _check_bases(path, chains, generation)
 
-    task = _parse_task(path, top.get("task", dict, {}), ids, joint_limit)
+    task = _parse_task(path, top.get("task", dict, {}), ids, joint_limit, chains)
     errors = _parse_errors(path, top.get("errors", dict, {}))
     return Scenario(path=path, robot=robot, generation=generation, planar=planar, seed=seed,
                     errors=errors,
@@ -382,7 +388,12 @@ def _parse_errors(path: str, table: dict[str, Any]) -> ErrorSettings:
     return ErrorSettings(**values)
 
 
-def _parse_task(path: str, table: dict[str, Any], ids: list[int], joint_limit: float) -> Task:
+def _chain_tip(chains: list[Chain], module: int) -> bool:
+    return any(c.links[-1].kind == "segment" and c.links[-1].module_id == module for c in chains)
+
+
+def _parse_task(path: str, table: dict[str, Any], ids: list[int], joint_limit: float,
+                chains: list[Chain] | None = None) -> Task:
     r = _Reader(path, table, "task.", _TASK_KEYS)
     kind = r.get("kind", str, "scripted_motion")
     if kind not in TASK_KINDS:
@@ -400,10 +411,29 @@ def _parse_task(path: str, table: dict[str, Any], ids: list[int], joint_limit: f
             raise r.error(f"targets_deg.{key}", f"{value:g} exceeds the joint limit {joint_limit:g}",
                           "keep targets within joint_limit_deg")
         targets[int(key)] = float(value)
+    moving = target = 0
+    phases: tuple[str, ...] = ("long_range",)
+    if kind == "dock":
+        for name in ("moving", "target"):
+            value = r.get(name, int, fix=f"name the module whose chain tip {name} docks")
+            if value not in ids or not _chain_tip(chains or [], value):
+                raise r.error(name, f"module {value} is not the last segment of a chain",
+                              "name a module at a chain's free end (its plate B docks)")
+        moving, target = int(table["moving"]), int(table["target"])
+        if moving == target:
+            raise r.error("target", "a chain tip cannot dock with itself", "name another module")
+        phases = tuple(r.get("phases", list, ["long_range"]))
+        for ph in phases:
+            if ph not in DOCK_PHASES:
+                raise r.error("phases", f"phase {ph!r} is not available yet",
+                              f"use: {', '.join(DOCK_PHASES)}")
     on_loss = r.get("on_module_loss", str, "end")
     if on_loss not in MODULE_LOSS:
         raise r.error("on_module_loss", f"unknown policy {on_loss!r}",
                       f"use one of: {', '.join(MODULE_LOSS)}")
-    return Task(kind=kind, targets_deg=targets, on_module_loss=on_loss,
+    return Task(kind=kind, targets_deg=targets, on_module_loss=on_loss, moving=moving,
+                target=target, phases=phases,
+                approach_gap_mm=r.number("approach_gap_mm", 0.0) if "approach_gap_mm" in table
+                else 0.0,
                 tolerance_deg=r.number("tolerance_deg", 1.0, positive=True),
                 max_speed_deg_s=r.number("max_speed_deg_s", 45.0, positive=True))

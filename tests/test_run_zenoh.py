@@ -260,3 +260,21 @@ def test_sigkill_of_the_coordinator_elects_another_and_the_task_goes_on(tmp_path
     assert summary["mission"]["epoch"] == 2
     dead = next(p for p in summary["processes"] if p["module_id"] == 1)
     assert dead["exit_status"] == -9
+
+
+def test_long_range_with_24_segments_ends_inside_the_acquisition_region(tmp_path: Path) -> None:
+    """Paper III-D: a 24-module planar arm brings its tip within the medium phase's region."""
+    out = tmp_path / "run"
+    done = run_polybot("run", str(SCENARIOS / "g2_long_range_24.toml"), "--transport", "zenoh",
+                       "--out", str(out), "--quiet", timeout=180)
+    assert done.returncode == 0, done.stdout + done.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert len([p for p in summary["processes"] if p["role"] == "module"]) == 25
+    (phase,) = summary["phases"]
+    assert phase["name"] == "long_range" and phase["ok"] is True
+    assert phase["start_s"] < phase["end_s"] <= summary["sim_time_s"]
+    err = phase["end_error"]
+    assert err["lateral_mm"] <= 30 and err["roll_deg"] <= 20
+    assert err["pitch_deg"] <= 40 and err["yaw_deg"] <= 40
+    assert 20 <= err["gap_mm"] <= 50
+    assert "long_range" in done.stdout and "paper:" in done.stdout
