@@ -262,19 +262,23 @@ def test_sigkill_of_the_coordinator_elects_another_and_the_task_goes_on(tmp_path
     assert dead["exit_status"] == -9
 
 
-def test_long_range_with_24_segments_ends_inside_the_acquisition_region(tmp_path: Path) -> None:
-    """Paper III-D: a 24-module planar arm brings its tip within the medium phase's region."""
+@pytest.mark.parametrize("name,modules,band", [
+    ("g2_long_range_24", 25, (20, 50)),   # paper III-D: 24 modules reach the acquisition region
+    ("g3_dock_7_1", 8, (10, 50)),         # paper IV-D: "approximately 30mm apart"
+])
+def test_long_range_ends_inside_the_acquisition_region(tmp_path: Path, name: str, modules: int,
+                                                       band: tuple[int, int]) -> None:
     out = tmp_path / "run"
-    done = run_polybot("run", str(SCENARIOS / "g2_long_range_24.toml"), "--transport", "zenoh",
+    done = run_polybot("run", str(SCENARIOS / f"{name}.toml"), "--transport", "zenoh",
                        "--out", str(out), "--quiet", timeout=180)
     assert done.returncode == 0, done.stdout + done.stderr
     summary = json.loads((out / "summary.json").read_text())
-    assert len([p for p in summary["processes"] if p["role"] == "module"]) == 25
+    assert len([p for p in summary["processes"] if p["role"] == "module"]) == modules
     (phase,) = summary["phases"]
     assert phase["name"] == "long_range" and phase["ok"] is True
     assert phase["start_s"] < phase["end_s"] <= summary["sim_time_s"]
     err = phase["end_error"]
     assert err["lateral_mm"] <= 30 and err["roll_deg"] <= 20
     assert err["pitch_deg"] <= 40 and err["yaw_deg"] <= 40
-    assert 20 <= err["gap_mm"] <= 50
+    assert band[0] <= err["gap_mm"] <= band[1]
     assert "long_range" in done.stdout and "paper:" in done.stdout
