@@ -7,15 +7,14 @@ as in the demo; with ``ir`` on, both docking faces get emitter slots and
 are re-synced every second, so every tick carries emitter pulses and
 detector samples through the light field. Real firmware runs in the same
 process (local transport); the figures are the physics server's own time
-per tick: the light field, the latches and pins, the MuJoCo steps and the
-ground truth, split into parts.
+per tick: the light field, the latches, pins and face-to-face IR, the MuJoCo
+steps and the ground truth, split into parts.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import platform
 import sys
@@ -73,6 +72,7 @@ def run_case(n: int, sim_s: float, ir: bool) -> dict:
         server = PhysicsServer(nodes[0], sc, "lockstep")
         totals: dict[str, float] = defaultdict(float)
         timed(server, "_apply_light", totals)
+        timed(server, "_apply_faces", totals)
         timed(server.connectors, "step", totals)
         timed(server, "_publish_truth", totals)
         driver = nodes[999]
@@ -111,10 +111,12 @@ def run_case(n: int, sim_s: float, ir: bool) -> dict:
         wall = time.perf_counter() - t0
         ticks = server.tick
         us = lambda s: round(s / ticks * 1e6, 1)  # noqa: E731
-        physics = totals["_apply_light"] + totals["step"] + totals["_publish_truth"] + mj_time[0]
+        physics = (totals["_apply_light"] + totals["_apply_faces"] + totals["step"]
+                   + totals["_publish_truth"] + mj_time[0])
         return {"segments": n + 1, "ir": ir, "ticks": ticks,
                 "physics_us_per_tick": us(physics),
-                "light_us": us(totals["_apply_light"]), "latches_us": us(totals["step"]),
+                "light_us": us(totals["_apply_light"]),
+                "latches_us": us(totals["step"] + totals["_apply_faces"]),
                 "mujoco_us": us(mj_time[0]), "truth_us": us(totals["_publish_truth"]),
                 "whole_tick_us": us(wall), "local_rtf": round(sim_s / wall, 2)}
     finally:

@@ -12,7 +12,6 @@ own part errors; MuJoCo ray casts decide occlusion by other geometry.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 
 import mujoco

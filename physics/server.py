@@ -196,9 +196,13 @@ class PhysicsServer:
         for module in sorted(self.drives):
             self.light.add_pulses(module, self.drives[module].pulses)
         for module in sorted(self.drives):
+            if self.drives[module].samples:
+                self.photo[module] = self.light.sample(module, self.drives[module].samples)
+
+    def _apply_faces(self) -> None:
+        """This tick's SMA currents and face-to-face IR messages (only this tick's drives)."""
+        for module in sorted(self.drives):
             drive = self.drives[module]
-            if drive.samples:
-                self.photo[module] = self.light.sample(module, drive.samples)
             self.connectors.set_currents(module, drive.latches)
             for receiver, heard in self.connectors.deliver(module, drive.ir_tx).items():
                 self.ir_rx.setdefault(receiver, []).extend(heard)
@@ -206,6 +210,7 @@ class PhysicsServer:
     def _apply_drives(self) -> None:
         torque_max = self.scenario.generation.torque_limit
         self._apply_light()
+        self._apply_faces()
         source = self.drives if self.mode == "lockstep" else self.last_drive
         for module in sorted(source):
             drive = source[module]

@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from physics.latch import (CaptureModel, CaptureParams, Connector, LatchState, MatingError,
+from physics.latch import (CaptureModel, Connector, LatchState, MatingError,
                            PassiveLatch, PinSet, PinState, PlatePose, SmaLatch, SmaParams,
                            make_latch, mated_rotation, mating_error, rot_x, rot_y, rot_z,
                            seated_pose)
