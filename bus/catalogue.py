@@ -186,10 +186,11 @@ PHASE = Topic(
     "phase", Plane.BUS, "phase", pb.PhaseReport, None,
     CanLayout(0x0A, ("src",), (
         CanField("epoch", 16),
-        CanField("phase", 8),
-        CanField("event", 8),
-        CanField("ok", 8),
-        CanField("reason", 8),
+        CanField("phase", 4),
+        CanField("event", 4),
+        CanField("ok", 4),
+        CanField("method", 4),
+        CanField("reason", 16),
         CanField("seq", 16),
     )),
 )

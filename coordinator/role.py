@@ -2,21 +2,34 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
+
 from google.protobuf.message import Message
 
 from bus.catalogue import JOINT_STATE, Topic
-from coordinator.election import Election
+from coordinator.election import Election, elect
+from coordinator.memory import BusMemory
 from coordinator.tasks import TASKS
 from modules.config import FirmwareConfig
 from modules.robot_bus import RobotBusPort
 
 
 class CoordinatorRole:
-    def __init__(self, config: FirmwareConfig, election: Election, port: RobotBusPort) -> None:
+    """The task the scenario names, run by the elected module for its term."""
+
+    def __init__(self, config: FirmwareConfig, election: Election, port: RobotBusPort,
+                 memory: BusMemory | None = None,
+                 live: Callable[[], Iterable[int]] | None = None) -> None:
         self.election = election
         kind = config.task.get("kind", "scripted_motion")
-        self.task = TASKS[kind](config, election.epoch, port)
         port.listen(JOINT_STATE)
+        self.task = TASKS[kind](config, election.epoch, port, memory=memory, live=live)
+
+    @staticmethod
+    def deputy(leader: int, live: Iterable[int]) -> int | None:
+        """Who the election rule picks if ``leader`` goes: the module that keeps a memory."""
+        rest = set(live) - {leader}
+        return elect(rest).leader if rest else None
 
     def tick(self, now: float, messages: list[tuple[Topic, Message]]) -> None:
         self.task.tick(now, messages)

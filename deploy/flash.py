@@ -24,9 +24,12 @@ def module_configs(scenario: Scenario, lockstep: bool = True) -> list[ModuleConf
             "tolerance_deg": t.tolerance_deg,
             "max_speed_deg_s": t.max_speed_deg_s,
             "moving": t.moving, "target": t.target, "phases": list(t.phases),
-            "approach_gap_mm": t.approach_gap_mm, "planar": scenario.planar}
+            "approach_gap_mm": t.approach_gap_mm, "planar": scenario.planar,
+            "medium_method": t.medium_method, "allow_split": t.allow_split,
+            "release": list(t.release) if t.release else None,
+            "on_module_loss": t.on_module_loss}
     chains = tuple({"name": c.name, "base_position_m": list(c.base_position),
-                    "base_rpy_deg": list(c.base_rpy_deg),
+                    "base_rpy_deg": list(c.base_rpy_deg), "mount": c.mount,
                     "links": [[link.kind, link.module_id or None, link.alpha_deg]
                               for link in c.links]} for c in scenario.chains)
     configs = []

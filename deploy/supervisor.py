@@ -17,6 +17,7 @@ from bus.catalogue import (ELECTION, FACE_CONTACT, JOINT_COMMAND, MISSION, PHASE
                            SIM_STATUS, TRUTH, liveliness_key)
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
+from coordinator.docking import REASONS
 from coordinator.kinematics import face_offset, mated_pose, nearest_orientation
 from coordinator.topology import Contact, Topology
 from deploy.progress import Progress
@@ -30,6 +31,9 @@ PHASE_NAMES = {pb.LONG_RANGE: "long_range", pb.MEDIUM_RANGE: "medium_range",
 # medium phase's acquisition region, the gap within the band the IR sees.
 ACQUISITION = {"lateral_mm": 30.0, "roll_deg": 20.0, "pitch_deg": 40.0, "yaw_deg": 40.0}
 IR_BAND_MM = {"G2": (20.0, 50.0), "G3": (10.0, 50.0)}
+# Where medium range must end: inside short range's tolerance (paper III-C:
+# pins capture within about 3 mm and 8 degrees).
+MEDIUM_BOUNDS = {"lateral_mm": 3.0, "roll_deg": 8.0, "pitch_deg": 8.0, "yaw_deg": 8.0}
 
 MISSION_NAMES = {pb.MISSION_UNKNOWN: "unknown", pb.MISSION_RUNNING: "running",
                  pb.MISSION_SUCCEEDED: "succeeded", pb.MISSION_FAILED: "failed"}
@@ -100,6 +104,9 @@ class Supervisor:
             doing = "waiting for modules to come alive"
         elif self.mission is None:
             doing = "starting"
+        elif self.scenario.task.kind == "dock":
+            doing = (f"mission {MISSION_NAMES[self.mission.state]} "
+                     f"({PHASE_NAMES.get(self.mission.detail, 'starting')})")
         else:
             doing = (f"mission {MISSION_NAMES[self.mission.state]} "
                      f"({self.mission.detail} joints at target)")
@@ -111,12 +118,23 @@ class Supervisor:
     def _on_phase(self, msg: pb.PhaseReport, key: str) -> None:
         name = PHASE_NAMES.get(msg.phase, "unknown")
         stamp = msg.header.stamp_ns / 1e9
+        method = pb.DockMethod.Name(msg.method).removeprefix("METHOD_").lower() \
+            if msg.method else ""
+        last = self.phases[-1] if self.phases else None
         if msg.event == pb.PHASE_STARTED:
-            self.phases.append({"name": name, "method": "inverse_kinematics"
-                                if name == "long_range" else "", "start_s": stamp,
-                                "end_s": None, "ok": None, "end_error": None})
-        elif msg.event == pb.PHASE_ENDED and self.phases and self.phases[-1]["name"] == name:
-            self.phases[-1].update(end_s=stamp, ok=bool(msg.ok))
+            if last is not None and last["name"] == name and last["end_s"] is None:
+                # A new coordinator took the phase over: one phase, two terms.
+                last["epochs"].append(msg.epoch)
+                return
+            self.phases.append({"name": name, "method": method, "start_s": stamp,
+                                "end_s": None, "ok": None, "end_error": None,
+                                "epochs": [msg.epoch]})
+        elif msg.event == pb.PHASE_ENDED and last is not None and last["name"] == name:
+            last.update(end_s=stamp, ok=bool(msg.ok))
+            if method:
+                last["method"] = method
+            if not msg.ok:
+                last["reason"] = REASONS.get(msg.reason, f"reason {msg.reason}")
 
     def end_error(self, truth: pb.Truth) -> dict[str, float] | None:
         """The moving face's offset from its mated pose on the target face (brief, section 8)."""
@@ -208,6 +226,36 @@ class Supervisor:
                 if over:
                     return Evaluation(False, "long range ended outside the acquisition region: "
                                       + ", ".join(over), joints)
+            elif phase["name"] == "medium_range":
+                over = [f"{k} {err[k]:.1f} > {v:g}" for k, v in MEDIUM_BOUNDS.items()
+                        if err[k] > v]
+                if over:
+                    return Evaluation(False, "medium range ended outside the short range's "
+                                      "tolerance: " + ", ".join(over), joints)
+        return self._evaluate_connections(joints)
+
+    def _evaluate_connections(self, joints: list[JointResult]) -> Evaluation:
+        """Latched where the task docks, released where it asks and nowhere else (truth)."""
+        task = self.scenario.task
+        assert self.last_truth is not None
+        held = {frozenset(((c.module_a, c.face_a), (c.module_b, c.face_b)))
+                for c in self.last_truth.connections if c.held and c.module_b}
+        mounted = {(c.module_a, c.face_a) for c in self.last_truth.connections
+                   if c.held and not c.module_b}
+        dock = frozenset(((task.moving, 1), (task.target, 1)))
+        undock = task.release in dock
+        if "latch" in task.phases and (dock in held) == undock:
+            return Evaluation(False, "ground truth: the docking faces are "
+                              + ("still latched after the release" if undock else "not latched"),
+                              joints)
+        for chain in self.scenario.chains:
+            plate = (chain.segments[0].module_id, 0)
+            if chain.mount != "latched":
+                continue
+            if (plate in mounted) == (task.release == plate):
+                what = "is still on" if plate in mounted else "left"
+                return Evaluation(False, f"ground truth: plate {list(plate)} {what} its frame, "
+                                  "against the task", joints)
         return Evaluation(True, "", joints)
 
     def coordinator_fields(self) -> dict[str, Any]:
@@ -234,7 +282,7 @@ class Supervisor:
         truth = {key(a, b, k) for a, b, k in bolted_pairs(self.scenario)}
         if self.last_truth is not None:
             truth |= {key((c.module_a, c.face_a), (c.module_b, c.face_b), c.orientation)
-                      for c in self.last_truth.connections if c.held}
+                      for c in self.last_truth.connections if c.held and c.module_b}
         found = {key(c.face, c.peer, c.orientation) for c in self.topology.connections()}
         return {"source": "face_contacts",
                 "connections": [{"face": list(a), "peer": list(b), "orientation": k}

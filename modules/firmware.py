@@ -56,6 +56,11 @@ class SegmentFirmware:
         self.speed = msg.max_speed_rad_s or self.config.default_speed_rad_s
         self.rejected = False
 
+    def hold(self) -> None:
+        """Stop where the joint is now (a new coordinator's term begins)."""
+        if self.last_angle is not None:
+            self.target = self.trajectory = self.angle
+
     def tick(self, messages: list[tuple[Topic, Message]]) -> None:
         now = self.hw.clock.now()
         angle = self.angle

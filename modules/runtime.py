@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import logging
 
-from bus.catalogue import (ELECTION, JOINT_COMMAND, LATCH_COMMAND, SENSE, SIM_STATUS, SLOT_ASSIGN,
-                           SLOT_SYNC, liveliness_key)
+from bus.catalogue import (ELECTION, JOINT_COMMAND, JOINT_STATE, LATCH_COMMAND, LATCH_REPORT,
+                           PHASE, SENSE, SIM_STATUS, SLOT_ASSIGN, SLOT_SYNC, liveliness_key)
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
 from coordinator.election import Election, Elector
+from coordinator.memory import BusMemory
 from coordinator.role import CoordinatorRole
 from modules.config import ModuleConfig
 from modules.emulated import EmulatedSegment
@@ -37,6 +38,7 @@ class ModuleRuntime:
         self._window_end_ns: int | None = None
         self._last_local_ns: int | None = None
         self.elector = Elector(fw.robot_module_ids)
+        self.memory = BusMemory()
         self.coordinator: CoordinatorRole | None = None
         self._announce = False
         self._take_role(self.elector.term)
@@ -66,6 +68,7 @@ class ModuleRuntime:
         new_term = self.elector.tick()
         if new_term is not None:
             self._take_role(new_term)
+        self.memory.observe(messages)
         self.firmware.tick(messages)
         now = self.hw.clock.now()
         for topic, msg in messages:
@@ -90,15 +93,22 @@ class ModuleRuntime:
 
     def _take_role(self, term: Election) -> None:
         """Fence older terms everywhere; become (or stop being) the coordinator."""
+        if term.epoch > self.firmware.epoch and term.epoch > 1:
+            self.firmware.hold()        # a new coordinator: stop moving first
         for part in (self.firmware, self.ir, self.latches):
             part.epoch = max(part.epoch, term.epoch)
         if term.leader == self.module_id:
             # Nothing survives from a dead coordinator's memory: the role
-            # starts afresh and rebuilds what it needs from the bus.
-            self.coordinator = CoordinatorRole(self.config.firmware, term, self.port)
+            # starts from what this module kept of the bus, and the sensors.
+            self.coordinator = CoordinatorRole(self.config.firmware, term, self.port,
+                                               memory=self.memory,
+                                               live=lambda: self.elector.live)
             self._announce = True
         else:
             self.coordinator = None
+            if CoordinatorRole.deputy(term.leader, self.elector.live) == self.module_id:
+                for topic in (JOINT_STATE, LATCH_REPORT, PHASE):
+                    self.port.listen(topic)
 
     def _plan_ir(self, period_ns: int) -> None:
         """Plan the IR of the coming tick: from where the last window ended to one tick on."""

@@ -21,8 +21,9 @@ import mujoco
 import numpy as np
 
 from bus.proto import polybot_pb2 as pb
-from physics.latch import CaptureModel, Connector, SmaLatch, make_latch, mating_error
-from physics.model import ModelIndex
+from physics.latch import (CaptureModel, Connector, PinState, SmaLatch, make_latch,
+                           mated_rotation, mating_error)
+from physics.model import ModelIndex, mount_weld_name
 from physics.optics import intensity_matrix
 from physics.plates import Plate, bolted_pairs, candidate_pairs, plate_body, plate_site
 from physics.scenario import Scenario
@@ -35,6 +36,11 @@ OVERLAP_M = 0.005               # a negative gap beyond this is a plate behind t
 NEAR_LATERAL_M = 0.02           # pins only meet the other plate within this lateral offset
 IR_MESSAGE_LATERAL_M = 0.010
 IR_MESSAGE_TILT_RAD = math.radians(20)
+# Pins in their chamfers guide the plates: a spring-damper toward the seated
+# pose, across the plate and in rotation (assumed: 1 mm off pulls with 2 N).
+GUIDE_N_PER_M, GUIDE_N_S_PER_M = 2000.0, 20.0
+GUIDE_NM_PER_RAD, GUIDE_NM_S_PER_RAD = 2.0, 0.05
+_IN_CHAMFERS = (PinState.ENTERING, PinState.JAMMED, PinState.SEATED)
 _PINS = 0x9175
 
 @dataclass
@@ -67,6 +73,18 @@ class ConnectorBank:
                 Connector(self.generation, rng, self.capture, self.latches[a], self.latches[b]),
                 body_geoms(model, plate_body(a)), body_geoms(model, plate_body(b))))
         self._sent: dict[Plate, tuple[float, float, float, bool]] = {}
+        # Latched chains' first plates, held on their frames' pins until their
+        # latch opens; a released plate never re-mounts (the frame has no latch).
+        self.mounts: dict[Plate, int] = {}
+        for chain in scenario.chains:
+            if chain.mount == "latched":
+                plate = (chain.segments[0].module_id, 0)
+                self.mounts[plate] = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_EQUALITY,
+                                                       mount_weld_name(chain))
+                self.latches[plate].hold_pins()
+        self.guided: list[tuple[_Pair, int]] = []
+        self._guide_prev: dict[int, np.ndarray] = {}
+        self._pushed: set[int] = set()
         self.bolted: dict[Plate, Plate] = {}
         for a, b, _ in bolted_pairs(scenario):
             self.bolted[a], self.bolted[b] = b, a
@@ -87,6 +105,7 @@ class ConnectorBank:
     def step(self, stamp_s: float) -> None:
         """One control tick, after the physics steps: pins, latches, welds."""
         stepped: set[Plate] = set()
+        guided: list[tuple[_Pair, int]] = []
         errors = {}
         reach = self.capture.params.pin_length_m + NEAR_LATERAL_M
         for pair in self.pairs:
@@ -108,6 +127,8 @@ class ConnectorBank:
             force = normal_force_between(self.model, self.data, pair.geoms_a, pair.geoms_b)
             st = c.step(self.dt, e, force, (self.currents[pair.a], self.currents[pair.b]))
             stepped.update((pair.a, pair.b))
+            if st.pins in _IN_CHAMFERS and not st.held:
+                guided.append((pair, st.orientation))
             if st.latched_now:
                 self.welds.activate(pair.weld, orientation=st.orientation)
                 log.info("%.2f s: plate %s latched to %s (orientation %d)", stamp_s, pair.a,
@@ -115,10 +136,55 @@ class ConnectorBank:
             if st.unlatched_now:
                 self.welds.deactivate(pair.weld)
                 log.info("%.2f s: plate %s unlatched from %s", stamp_s, pair.a, pair.b)
+        self.guided = guided
+        for plate, eq in list(self.mounts.items()):
+            if plate in stepped:
+                continue
+            stepped.add(plate)
+            if not self.latches[plate].step(self.dt, self.currents[plate], True).engaged:
+                self.data.eq_active[eq] = 0
+                del self.mounts[plate]
+                log.info("%.2f s: plate %s released from its frame", stamp_s, plate)
         for plate, latch in self.latches.items():
             if plate in stepped or (self.currents[plate] == 0.0 and latch.at_rest):
                 continue
             latch.step(self.dt, self.currents[plate], False)
+
+    def guide(self, dt: float) -> None:
+        """Before each physics step: pins in their chamfers pull the plates toward seated.
+
+        Without it nothing but friction holds pressed plates in line before a
+        latch engages, and a hard press slides one off the other.
+        """
+        for body in self._pushed:
+            self.data.xfrc_applied[body] = 0.0
+        self._pushed.clear()
+        for pair, k in self.guided:
+            sa, sb = self.index.plate_sites[pair.a], self.index.plate_sites[pair.b]
+            pa, pb_ = self.data.site_xpos[sa], self.data.site_xpos[sb]
+            ra = self.data.site_xmat[sa].reshape(3, 3)
+            rb = self.data.site_xmat[sb].reshape(3, 3)
+            normal = ra[:, 0]
+            d = pb_ - pa
+            lateral = d - normal * float(normal @ d)
+            err_r = ra @ mated_rotation(k) @ rb.T       # world rotation that seats b
+            angle_axis = np.array([err_r[2, 1] - err_r[1, 2], err_r[0, 2] - err_r[2, 0],
+                                   err_r[1, 0] - err_r[0, 1]]) / 2.0   # ~ axis * angle
+            state = np.concatenate([lateral, angle_axis])
+            prev = self._guide_prev.get(id(pair), state)
+            rate = (state - prev) / dt
+            self._guide_prev[id(pair)] = state
+            force = -GUIDE_N_PER_M * lateral - GUIDE_N_S_PER_M * rate[:3]
+            torque = GUIDE_NM_PER_RAD * angle_axis + GUIDE_NM_S_PER_RAD * rate[3:]
+            for site, sign in ((sb, 1.0), (sa, -1.0)):
+                body = int(self.model.site_bodyid[site])
+                arm = self.data.site_xpos[site] - self.data.xipos[body]
+                f = sign * force
+                self.data.xfrc_applied[body, :3] += f
+                self.data.xfrc_applied[body, 3:] += sign * torque + np.cross(arm, f)
+                self._pushed.add(body)
+        if not self.guided:
+            self._guide_prev.clear()
 
     def sense(self, module: int) -> list[pb.LatchSense]:
         """The latch sensors of ``module`` that changed since they were last sent.
@@ -139,9 +205,13 @@ class ConnectorBank:
         return out
 
     def connections(self) -> list[pb.Connection]:
-        return [pb.Connection(module_a=p.a[0], face_a=p.a[1], module_b=p.b[0], face_b=p.b[1],
-                              held=p.connector.held, orientation=p.connector.orientation)
-                for p in self.pairs if p.connector.connected]
+        """Plate pairs in contact or held; a plate still on its frame's pins has module_b 0."""
+        out = [pb.Connection(module_a=p.a[0], face_a=p.a[1], module_b=p.b[0], face_b=p.b[1],
+                             held=p.connector.held, orientation=p.connector.orientation)
+               for p in self.pairs if p.connector.connected]
+        out += [pb.Connection(module_a=m, face_a=f, module_b=0, face_b=0, held=True)
+                for m, f in self.mounts]
+        return out
 
     # -- face-to-face IR messages (G3) -----------------------------------------
     def deliver(self, module: int, messages: list[pb.IrMessage]) -> dict[int, list[pb.IrMessage]]:

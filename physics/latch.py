@@ -623,6 +623,11 @@ class SmaLatch:
         self.engaged = False
         self._state = LatchState.CLOSED_EMPTY
 
+    def hold_pins(self) -> None:
+        """Start latched over seated pins (a chain's first plate on its frame's pins)."""
+        self.engaged = True
+        self._state = LatchState.LATCHED
+
     @property
     def legs_clear(self) -> bool:
         """Legs out of the pins' path (pins can pass, and latched pins are free)."""

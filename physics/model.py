@@ -110,7 +110,7 @@ def build_xml(scenario: Scenario) -> str:
     {"".join(actuators)}
   </actuator>
   {_contact_pairs(scenario)}
-  {weld_xml(_weld_specs(scenario))}
+  {_with_mounts(weld_xml(_weld_specs(scenario)), scenario)}
 </mujoco>
 """
 
@@ -122,6 +122,24 @@ def _weld_specs(scenario: Scenario) -> list[WeldSpec]:
             1: SitePose((half, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))}
     return [WeldSpec(plate_body(a), plate_body(b), plate_site(a), plate_site(b),
                      pose[a[1]], pose[b[1]]) for a, b in candidate_pairs(scenario)]
+
+
+def mount_weld_name(chain: Chain) -> str:
+    """The weld that holds a latched chain's first plate to its frame."""
+    return f"mount_{chain.name}"
+
+
+def _with_mounts(equality: str, scenario: Scenario) -> str:
+    """Add an active weld per latched chain: the first plate held at its frame (identity pose)."""
+    welds = [f'<weld name="{mount_weld_name(c)}" body1="{c.name}_frame" '
+             f'body2="m{c.segments[0].module_id}_a" relpose="0 0 0 1 0 0 0" active="true" '
+             f'solref="0.004 1"/>'
+             for c in scenario.chains if c.mount == "latched"]
+    if not welds:
+        return equality
+    if not equality:
+        return "<equality>" + "".join(welds) + "</equality>"
+    return equality.replace("</equality>", "".join(welds) + "</equality>")
 
 
 def _contact_pairs(scenario: Scenario) -> str:
@@ -151,12 +169,20 @@ def _chain_xml(chain: Chain, slops: list, L: float, W: float, H: float, P: float
              f'pos="{-L / 4 - t} 0 0" material="frame" {contact}/>')
     opened = 1
     body: list[str] = [frame]
+    latched = chain.mount == "latched"
+    if latched:
+        # Held by its first plate's latch (a weld, physics/connectors.py): the
+        # chain is a free body beside its frame, not a child of it.
+        body.append("</body>")
+        opened = 0
     node_count = 0
     for i, link in enumerate(chain.links):
         alpha = math.radians(link.alpha_deg)
         q_alpha = np.array([math.cos(alpha / 2), math.sin(alpha / 2), 0.0, 0.0])
         along = 0.0 if i == 0 else (L if chain.links[i - 1].kind == "node" else L / 2)
-        if i == 0:  # bolted to its fixed frame: no slop
+        if i == 0 and latched:
+            q, pos = _fmt(quat), _fmt(chain.base_position)
+        elif i == 0:  # bolted to its fixed frame: no slop
             q, pos = _fmt(q_alpha), "0 0 0"
         else:       # the interface plates' mechanical slop (physics/variation.py)
             slop = slops[i]
@@ -174,8 +200,9 @@ def _chain_xml(chain: Chain, slops: list, L: float, W: float, H: float, P: float
             continue
         m = link.module_id
         # Half A: plate A at x = 0, facing back along -x.
+        free = f'<freejoint name="{chain.name}_mount"/>' if i == 0 and latched else ""
         body.append(
-            f'<body name="m{m}_a" pos="{pos}" quat="{q}">'
+            f'<body name="m{m}_a" pos="{pos}" quat="{q}">{free}'
             f'<inertial pos="{L / 4} 0 0" mass="{half_mass}" '
             f'diaginertia="{_box_inertia(half_mass, L / 2, W, H)}"/>'
             f'<geom type="box" size="{L / 4 - t / 2} {W / 2} {H / 2}" pos="{L / 4 + t / 2} 0 0" '

@@ -63,6 +63,10 @@ class Chain:
     base_position: tuple[float, float, float]   # metres: where the first plate sits
     base_rpy_deg: tuple[float, float, float]    # orientation of the chain's x axis
     links: tuple[Link, ...]
+    # "bolted": the first plate is fixed to the frame. "latched": held by the
+    # first segment's own latch, which can open and let the chain go (the
+    # paper's Fig. 7, where a segment releases from its frame).
+    mount: str = "bolted"
 
     @property
     def segments(self) -> list[Link]:
@@ -111,6 +115,14 @@ class Task:
     approach_gap_mm: float = 0.0    # 0: the middle of the generation's IR band
     tolerance_deg: float = 1.0
     max_speed_deg_s: float = 45.0
+    # Medium range (paper III-B, IV-B): "centering", "computed_offset" or
+    # "auto" (computed offset inside its well-conditioned band, else centering).
+    medium_method: str = "auto"
+    # What to release once latched: (module, face). The moving/target faces
+    # undo the dock; the first plate of a "latched" chain leaves its frame.
+    release: tuple[int, int] | None = None
+    # A release that would split the robot in two is refused unless named here.
+    allow_split: bool = False
     # What the launcher does when a module's process dies: "end" the run
     # (report and stop), or "continue" (the robot elects a new coordinator
     # if it must, and goes on without that module).
@@ -153,12 +165,14 @@ class Scenario:
 _TOP_KEYS = {"robot", "generation", "planar", "seed", "description", "joint_limit_deg",
              "time", "chain", "task", "errors"}
 _CHAIN_KEYS = {"name", "base_position_mm", "base_rpy_deg", "links", "alpha_deg", "joint_deg",
-               "module_ids"}
+               "module_ids", "mount"}
 _TIME_KEYS = {f for f in TimeSettings.__dataclass_fields__}
 _TASK_KEYS = {f for f in Task.__dataclass_fields__}
 _ERROR_KEYS = {f for f in ErrorSettings.__dataclass_fields__}
 TASK_KINDS = ("scripted_motion", "dock")
-DOCK_PHASES = ("long_range",)   # medium_range, short_range, latch, release: issue 4
+DOCK_PHASES = ("long_range", "medium_range", "short_range", "latch", "release")
+MEDIUM_METHODS = ("auto", "centering", "computed_offset")
+MOUNTS = ("bolted", "latched")
 MODULE_LOSS = ("end", "continue")
 
 
@@ -360,7 +374,11 @@ def _parse_chain(path: str, table: dict[str, Any], index: int, first_id: int, pl
             seg += 1
         else:
             links.append(Link("node", 0, alpha, 0.0))
-    return Chain(name, tuple(v / 1000.0 for v in position_mm), rpy, tuple(links))  # type: ignore[arg-type]
+    mount = r.get("mount", str, "bolted")
+    if mount not in MOUNTS:
+        raise r.error("mount", f"unknown mount {mount!r}", f"use one of: {', '.join(MOUNTS)}")
+    return Chain(name, tuple(v / 1000.0 for v in position_mm), rpy, tuple(links),  # type: ignore[arg-type]
+                 mount)
 
 
 def _check_bases(path: str, chains: list[Chain], gen: Generation) -> None:
@@ -425,14 +443,42 @@ def _parse_task(path: str, table: dict[str, Any], ids: list[int], joint_limit: f
         phases = tuple(r.get("phases", list, ["long_range"]))
         for ph in phases:
             if ph not in DOCK_PHASES:
-                raise r.error("phases", f"phase {ph!r} is not available yet",
-                              f"use: {', '.join(DOCK_PHASES)}")
+                raise r.error("phases", f"unknown phase {ph!r}", f"use: {', '.join(DOCK_PHASES)}")
+        want = list(DOCK_PHASES[:len(phases)])
+        if list(phases) != want:
+            raise r.error("phases", f"{list(phases)} is not a run of the docking phases in order",
+                          f"list them in order from the first, e.g. {want}")
+    method = r.get("medium_method", str, "auto")
+    if method not in MEDIUM_METHODS:
+        raise r.error("medium_method", f"unknown method {method!r}",
+                      f"use one of: {', '.join(MEDIUM_METHODS)}")
+    release = None
+    if "release" in table:
+        raw = r.get("release", list)
+        if (len(raw) != 2 or not all(isinstance(v, int) and not isinstance(v, bool) for v in raw)
+                or raw[0] not in ids or raw[1] not in (0, 1)):
+            raise r.error("release", f"{raw!r} is not a plate of this robot",
+                          "write [module id, face] with face 0 (plate A) or 1 (plate B)")
+        release = (int(raw[0]), int(raw[1]))
+        mounts = {(c.segments[0].module_id, 0) for c in chains or [] if c.mount == "latched"}
+        if release not in {(moving, 1), (target, 1)} | mounts:
+            raise r.error("release", f"plate {list(release)} is neither a docking face nor the "
+                          "first plate of a latched chain",
+                          f"release [{moving}, 1] or [{target}, 1] (undock), or set "
+                          'mount = "latched" on the chain whose first plate should let go')
+        if "release" not in phases:
+            raise r.error("release", "a release is named but the phases stop before it",
+                          'add "release" to phases')
+    elif "release" in phases:
+        raise r.error("phases", "the release phase needs a plate to release",
+                      "add release = [module id, face]")
     on_loss = r.get("on_module_loss", str, "end")
     if on_loss not in MODULE_LOSS:
         raise r.error("on_module_loss", f"unknown policy {on_loss!r}",
                       f"use one of: {', '.join(MODULE_LOSS)}")
     return Task(kind=kind, targets_deg=targets, on_module_loss=on_loss, moving=moving,
-                target=target, phases=phases,
+                target=target, phases=phases, medium_method=method, release=release,
+                allow_split=r.get("allow_split", bool, False),
                 approach_gap_mm=r.number("approach_gap_mm", 0.0) if "approach_gap_mm" in table
                 else 0.0,
                 tolerance_deg=r.number("tolerance_deg", 1.0, positive=True),

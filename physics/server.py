@@ -319,6 +319,7 @@ class PhysicsServer:
             with self._cond:
                 self._apply_drives()
             for _ in range(self.substeps):
+                self.connectors.guide(self.model.opt.timestep)
                 mujoco.mj_step(self.model, self.data)
             self.connectors.step(self.tick * self.period_ns / 1e9)
             self.tick += 1

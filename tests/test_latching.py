@@ -160,3 +160,36 @@ def test_orientation_table_matches_the_g3_layout(k: int) -> None:
     b = seated_pose(a, k, gap_m=0.002)
     light = intensity_matrix(plate, (a.position, a.rotation), plate, (b.position, b.rotation))
     assert int(np.argmax(light[0])) == DETECTOR_OF_ORIENTATION[k]
+
+
+def test_a_latched_mount_holds_until_its_latch_opens_then_lets_go() -> None:
+    """A chain's first plate on a latched mount: held by a weld while its latch is shut."""
+    import mujoco
+
+    from physics.connectors import ConnectorBank
+    from physics.model import build_model
+
+    sc = parse_scenario({
+        "robot": "mount", "generation": "G2", "planar": False, "seed": 1, "errors": PERFECT,
+        "chain": [{"name": "hung", "links": ["segment"], "base_position_mm": [0, 0, 500],
+                   "mount": "latched"}]})
+    built = build_model(sc)
+    model, data = built.model, mujoco.MjData(built.model)
+    bank = ConnectorBank(sc, model, data, built.index, {})
+    mujoco.mj_forward(model, data)
+    z0 = float(data.xpos[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "m1_a")][2])
+
+    def run(seconds: float, current: float) -> None:
+        bank.set_currents(1, [pb.LatchDrive(face=0, sma_current_a=current)])
+        for tick in range(int(seconds * 50)):
+            for _ in range(sc.ticks_per_control):
+                mujoco.mj_step(model, data)
+            bank.step(tick / 50)
+
+    run(2.0, 0.0)
+    body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "m1_a")
+    assert abs(float(data.xpos[body][2]) - z0) < 0.002, "the weld holds it on its frame"
+    assert any(c.module_b == 0 and c.held for c in bank.connections())
+    run(14.0, 0.25)                                      # heat the SMA: the latch opens
+    assert not bank.mounts and not any(c.module_b == 0 for c in bank.connections())
+    assert float(data.xpos[body][2]) < z0 - 0.1, "released, it falls"

@@ -274,7 +274,7 @@ def test_long_range_ends_inside_the_acquisition_region(tmp_path: Path, name: str
     assert done.returncode == 0, done.stdout + done.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert len([p for p in summary["processes"] if p["role"] == "module"]) == modules
-    (phase,) = summary["phases"]
+    phase = summary["phases"][0]
     assert phase["name"] == "long_range" and phase["ok"] is True
     assert phase["start_s"] < phase["end_s"] <= summary["sim_time_s"]
     err = phase["end_error"]
@@ -282,3 +282,21 @@ def test_long_range_ends_inside_the_acquisition_region(tmp_path: Path, name: str
     assert err["pitch_deg"] <= 40 and err["yaw_deg"] <= 40
     assert band[0] <= err["gap_mm"] <= band[1]
     assert "long_range" in done.stdout and "paper:" in done.stdout
+
+
+def test_g3_docks_through_medium_and_short_range_and_latches(tmp_path: Path) -> None:
+    """Paper IV-D: seven modules dock with an eighth, planar, through to latching."""
+    out = tmp_path / "run"
+    done = run_polybot("run", str(SCENARIOS / "g3_dock_7_1.toml"), "--transport", "zenoh",
+                       "--out", str(out), "--quiet", timeout=240)
+    assert done.returncode == 0, done.stdout + done.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    names = [p["name"] for p in summary["phases"]]
+    assert names == ["long_range", "medium_range", "short_range", "latch"]
+    assert all(p["ok"] for p in summary["phases"])
+    medium = summary["phases"][1]
+    assert medium["method"] == "centering"
+    err = medium["end_error"]
+    assert err["lateral_mm"] <= 3 and max(err["roll_deg"], err["pitch_deg"], err["yaw_deg"]) <= 8
+    assert summary["phases"][3]["end_error"]["translation_mm"] < 0.5, "welded at the seated pose"
+    assert summary["topology"]["matches_truth"] is True

@@ -74,11 +74,11 @@ def test_the_shipped_scenario_loads():
     assert s.module_ids == [1, 2, 3, 4, 5, 6, 7]
     assert s.time.control_period_ms == 20 and s.time.physics_timestep_ms == 2
     assert s.ticks_per_control == 10
-    assert s.time.max_duration_s == 20
-    assert s.task.kind == "scripted_motion"
-    assert set(s.task.targets_deg) == set(s.module_ids)
-    assert all(abs(v) <= s.joint_limit_deg for v in s.task.targets_deg.values())
-    assert s.chains[1].base_position == pytest.approx((0.3, 0.26, 0.0))
+    assert s.task.kind == "dock" and (s.task.moving, s.task.target) == (6, 7)
+    assert s.task.phases[:2] == ("long_range", "medium_range")
+    assert s.task.medium_method == "centering"
+    assert s.chains[1].mount == "latched" and s.chains[0].mount == "bolted"
+    assert s.chains[1].base_position == pytest.approx((0.25, 0.25, 0.0))
     assert s.chains[1].base_rpy_deg == (0.0, 0.0, -90.0)
     assert s.name == "g2_grow_arm"
 
@@ -247,3 +247,35 @@ def test_cli_reports_a_bad_scenario_in_one_line_with_status_2(tmp_path):
     assert str(path) in lines[0]
     assert "time.control_period_ms" in lines[0] and "fix:" in lines[0]
     assert not out.exists()  # nothing was started
+
+
+def _dock_task(**task):
+    return {"robot": "r", "generation": "G3", "planar": True,
+            "chain": [{"name": "a", "links": ["segment", "segment"]},
+                      {"name": "b", "links": ["segment"], "base_position_mm": [200, 100, 0],
+                       "mount": "latched"}],
+            "task": {"kind": "dock", "moving": 2, "target": 3, **task}}
+
+
+@pytest.mark.parametrize("task,words", [
+    ({"phases": ["long_range", "short_range"]}, "in order"),
+    ({"phases": ["long_range", "medium_range", "short_range", "latch", "release"]},
+     "needs a plate"),
+    ({"phases": ["long_range"], "release": [3, 0]}, "stop before it"),
+    ({"phases": ["long_range", "medium_range", "short_range", "latch", "release"],
+      "release": [1, 0]}, "neither a docking face"),
+    ({"medium_method": "guess"}, "unknown method"),
+])
+def test_dock_task_errors_name_the_fix(task, words):
+    with pytest.raises(ScenarioError, match=words):
+        parse_scenario(_dock_task(**task))
+
+
+def test_a_release_from_a_latched_mount_parses():
+    s = parse_scenario(_dock_task(phases=["long_range", "medium_range", "short_range", "latch",
+                                          "release"], release=[3, 0]))
+    assert s.task.release == (3, 0) and s.chains[1].mount == "latched"
+    bad = _dock_task()
+    bad["chain"][1]["mount"] = "glued"
+    with pytest.raises(ScenarioError, match="unknown mount"):
+        parse_scenario(bad)

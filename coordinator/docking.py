@@ -1,0 +1,755 @@
+"""Docking, phase by phase (paper III and IV): long, medium and short range, latch, release.
+
+The coordinator's side of the paper's docking, from sensed information only
+(joint encoders, IR sample sets, latch reports, G3 face contacts) and the
+robot's flashed configuration. It runs as a script (a generator) advanced
+once per control tick, so each phase reads as the sequence it is:
+
+long range
+    The kinematic model of both chains (configuration + sensed angles), the
+    goal the mated pose backed off to the middle of the IR band, inverse
+    kinematics (Newton/SVD), and the joints commanded there. The two docking
+    faces get emitter slots, re-synced every second. It ends when each face
+    sees the other; if they do not, a spiral search of goals around the first
+    one, until they do.
+medium range
+    Small incremental moves ``T_g = T . T_o`` (paper III-B) from the IR
+    readings, by computed offset, centering or ``auto`` (computed offset in
+    its well-conditioned band, else centering), until the faces are centred
+    at the generation's end gap (G2: just above its blind distance; G3:
+    about a millimetre).
+short range
+    Open-loop forward moves along the face normal past contact, with
+    left/right (and in 3-D up/down) perturbations: wiggling. On G2 both
+    latches were opened at the start of medium range and short range waits
+    for the SMA wires; on G3 latching is passive.
+latch
+    G2: close the latches over the pins (the spring), retry short range if
+    they close empty. Confirmed from the latch reports and the IR readings
+    (G3 also from the face-to-face contact), then the press is relaxed.
+release
+    Refused if it would split the robot and the task does not allow it; the
+    latch opened, the chain moved apart, the latch closed again.
+
+Safety: every move goes through the joint limits (IK respects them and the
+firmware refuses anything outside); readings lost for a while, a vanished
+module or a new coordinator stop the motion first (the firmware also holds
+on a new term by itself).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Generator, Iterable
+from typing import Any
+
+import numpy as np
+from google.protobuf.message import Message
+
+from bus.catalogue import (FACE_CONTACT, IR_SAMPLES, JOINT_COMMAND, JOINT_STATE, LATCH_COMMAND,
+                           LATCH_REPORT, MISSION, PHASE, SLOT_ASSIGN, SLOT_SYNC, Topic)
+from bus.proto import polybot_pb2 as pb
+from coordinator import medium_range as mr
+from coordinator.ir_readings import ReadingAssembler, offset_of
+from coordinator.kinematics import (DHChain, IKResult, invert, mated_pose, nearest_orientation,
+                                    solve_ik, transform)
+from coordinator.memory import BusMemory
+from coordinator.topology import Contact, Topology
+from modules.config import FirmwareConfig
+from modules.robot_bus import RobotBusPort
+from physics import optics as o
+
+log = logging.getLogger("polybot.coordinator")
+
+Face = tuple[int, int]
+Script = Generator[None, None, Any]
+
+# The middle of the band where the IR sees the other plate, where long range
+# aims (paper III-A): G2 20-50 mm (blind below 20 mm, III-D), G3 10-50 mm
+# (IV-B; the paper's G3 long range stopped about 30 mm apart).
+APPROACH_GAP_M = {"G2": 0.035, "G3": 0.030}
+SLOT_US = 8000           # one face's emitter slot: four 2 ms sub-slots
+SYNC_PERIOD_S = 1.0      # re-sync often: clocks 100 ppm apart drift 0.1 ms a second
+IR_SEEN_COUNTS = 20      # a reading this far above ambient: the faces see each other
+ACQUIRE_S = 1.0          # how long to look for the other face after a long-range move
+SPIRAL_STEP_M = 0.008    # spiral search: lateral spacing of the goals (G3 band ~ +-20 mm)
+SPIRAL_RINGS = 4
+STATUS_PERIOD_S = 1.0
+# Medium range ends centred at this gap: G2 just above its blind distance
+# (short range closes the rest blind); G3 near contact (paper IV-D: ~1 mm).
+MEDIUM_END_GAP_M = {"G2": mr.G2_MIN_GAP + 0.001, "G3": 0.0005}
+MEDIUM_MAX_STEPS = 120
+CENTRED_M, CENTRED_RAD = 0.0005, math.radians(1.0)
+CENTRING_GATE_M, CENTRING_GATE_RAD = 0.0003, math.radians(0.3)   # as medium_range's gate
+YAW_PRIOR_COUNTS_PER_DEG = {"G2": 200.0, "G3": 10.0}
+MAX_CLOSE_M = 0.002      # one medium-range move closes the gap by at most this
+IR_GAP_BAND_M = (0.011, 0.030)   # G3 readings measure the gap here (saturated closer in)
+AMBIENT_COUNTS = 60.0    # assumed room ambient for saturation checks (readings are differences)
+LOST_READINGS_S = 0.5    # no fresh IR for this long: stop moving
+GIVE_UP_READINGS_S = 5.0
+MOVE_TOLERANCE_RAD = math.radians(0.25)
+SMALL_SPEED_RAD_S = math.radians(10.0)
+PRESS_M = {"G2": 0.012, "G3": 0.012}    # short range pushes this far past contact
+WIGGLE_M = {"G2": 0.0012, "G3": 0.0008}
+WIGGLE_RAD = math.radians(1.5)
+FORWARD_STEP_M = 0.003
+SMA_WAIT_S = 20.0        # the SMA opens in ~10 s (physics/latch.py)
+LATCH_WAIT_S = 10.0      # the spring closes in ~7 s
+SHORT_TRIES = 3
+BACK_OFF_M = 0.030
+
+# Failure reasons (PhaseReport.reason, MissionStatus.detail when failed).
+REASONS = {1: "IK found no way to the goal", 2: "the joints stalled on the way",
+           3: "the IR never saw the other face", 4: "IR readings stopped",
+           5: "medium range did not converge", 6: "the latches never opened",
+           7: "the faces did not latch", 8: "latch not confirmed",
+           9: "release refused: it would split the robot", 10: "the latch did not open",
+           11: "a module the task needs vanished", 12: "G2 IR cannot guide this orientation"}
+
+
+def _quarter(k: int) -> np.ndarray:
+    return transform((0.0, 0.0, 0.0), (math.pi / 2 * k, 0.0, 0.0))
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+class PhaseFailed(Exception):
+    def __init__(self, reason: int) -> None:
+        super().__init__(REASONS.get(reason, str(reason)))
+        self.reason = reason
+
+
+class Dock:
+    """Dock the moving face on the target face and, if asked, release a plate (see module doc)."""
+
+    def __init__(self, config: FirmwareConfig, epoch: int, port: RobotBusPort,
+                 memory: BusMemory | None = None,
+                 live: Callable[[], Iterable[int]] | None = None) -> None:
+        task = config.task
+        self.config, self.epoch, self.port, self.task = config, epoch, port, task
+        self.gen = config.generation
+        self.moving, self.target = int(task["moving"]), int(task["target"])
+        self.planar = bool(task.get("planar", False))
+        self.mode = "planar" if self.planar else "pose"
+        self.phases = list(task.get("phases", ["long_range"]))
+        self.gap = task.get("approach_gap_mm", 0.0) / 1000 or APPROACH_GAP_M[self.gen]
+        self.speed = math.radians(task.get("max_speed_deg_s", 45.0))
+        self.live = live or (lambda: config.robot_module_ids)
+        self.memory = memory or BusMemory()
+        self.angles: dict[int, float] = dict(self.memory.angles)
+        self.moving_now: set[int] = set()
+        self.latches: dict[Face, int] = dict(self.memory.latches)
+        self.contacts: dict[Face, tuple[int, int, int]] = {}
+        self.dead: set[int] = set()
+        self.chains = {end: self._chain_of(end) for end in (self.moving, self.target)}
+        self.ir: ReadingAssembler | None = None
+        self.cycle_start: float | None = None
+        self.last_sync = -math.inf
+        self.last_status = -math.inf
+        self.now = 0.0
+        self.phase: int = pb.DOCK_PHASE_NONE
+        self.failed = self.ended = False
+        self.detail = 0
+        self.joined: DHChain | None = None
+        self.orientation = 0
+        self.gap_bias: float | None = None
+        self.topology = self._configured_topology()
+        for topic in (IR_SAMPLES, LATCH_REPORT, FACE_CONTACT):
+            port.listen(topic)
+        self._script = self._run()
+
+    # ------------------------------------------------------------------ model
+    def _chain_cfg(self, module: int) -> dict[str, Any]:
+        return next(c for c in self.config.chains
+                    if any(link[1] == module for link in c["links"]))
+
+    def _chain_of(self, tip: int) -> DHChain:
+        cfg = self._chain_cfg(tip)
+        base = transform(cfg["base_position_m"], [math.radians(v) for v in cfg["base_rpy_deg"]])
+        chain = DHChain.from_topology([tuple(link) for link in cfg["links"]],
+                                      self.config.module_length_m, base,
+                                      self.config.joint_limit_rad)
+        # A module that died holds its last angle (its brake): IK must not move it.
+        lo, hi = chain.lower.copy(), chain.upper.copy()
+        for j, m in enumerate(chain.module_ids):
+            if m in getattr(self, "dead", ()) and m in self.angles:
+                lo[j] = hi[j] = self.angles[m]
+        chain._set_limits((lo, hi))
+        return chain
+
+    def _configured_topology(self) -> Topology:
+        topo = Topology(self.config.robot_module_ids)
+        for cfg in self.config.chains:
+            segs = [link for link in cfg["links"]]
+            for prev, link in zip(segs, segs[1:]):
+                if prev[0] == "segment" and link[0] == "segment":
+                    k = int(link[2]) // 90
+                    topo.report(Contact((prev[1], 1), (link[1], 0), k))
+                    topo.report(Contact((link[1], 0), (prev[1], 1), k))
+        return topo
+
+    def _theta(self, chain: DHChain) -> list[float]:
+        return [self.angles[m] for m in chain.module_ids]
+
+    def _poses(self) -> tuple[np.ndarray, np.ndarray]:
+        mover, target = self.chains[self.moving], self.chains[self.target]
+        return mover.fk(self._theta(mover)), target.fk(self._theta(target))
+
+    def _model_offset(self) -> np.ndarray:
+        """Where the kinematic model puts the moving face: the optics offset in the target's frame."""
+        t_m, t_t = self._poses()
+        return offset_of(invert(t_t @ _quarter(self.orientation - 2)) @ t_m)
+
+    # ---------------------------------------------------------------- the bus
+    def _send_phase(self, event: int, ok: bool = False, reason: int = 0, method: int = 0) -> None:
+        self.port.send(PHASE, pb.PhaseReport(epoch=self.epoch, phase=self.phase, event=event,
+                                             ok=ok, reason=reason, method=method))
+
+    def _mission(self, state: int, detail: int = 0) -> None:
+        self.port.send(MISSION, pb.MissionStatus(epoch=self.epoch, state=state, detail=detail))
+        self.last_status = self.now
+
+    def _command(self, targets: dict[int, float], speed: float | None = None) -> None:
+        limit = self.config.joint_limit_rad
+        for module, angle in sorted(targets.items()):
+            if module in self.dead:
+                continue
+            self.port.send(JOINT_COMMAND, pb.JointCommand(
+                target_module=module, epoch=self.epoch,
+                angle_rad=max(-limit, min(limit, float(angle))),
+                max_speed_rad_s=speed or self.speed), module=module)
+
+    def _latch(self, face: Face, action: int) -> None:
+        self.port.send(LATCH_COMMAND, pb.LatchCommand(epoch=self.epoch, target_module=face[0],
+                                                      face=face[1], action=action),
+                       module=face[0])
+
+    def _hold(self, modules: Iterable[int]) -> None:
+        """Stop moving: every joint to where it is now."""
+        self._command({m: self.angles[m] for m in modules if m in self.angles})
+
+    def _start_ir(self) -> None:
+        """Give the two docking faces a slot each (paper III-B: "slot one or two")."""
+        for slot, module in enumerate((self.moving, self.target)):
+            self.port.send(SLOT_ASSIGN, pb.SlotAssign(
+                epoch=self.epoch, target_module=module, face=1, slot=slot, n_slots=2,
+                slot_us=SLOT_US), module=module)
+        self.cycle_start = self.now
+        self.last_sync = -math.inf
+        self._new_assembler()
+
+    def _new_assembler(self) -> None:
+        self.ir = ReadingAssembler(self.gen, (self.target, 1), (self.moving, 1), target_slot=1,
+                                   moving_slot=0, orientation=self.orientation,
+                                   cycle_s=2 * SLOT_US * 1e-6)
+
+    def _sync(self) -> None:
+        """Our cycle's phase now; every module aligns to it on reception."""
+        assert self.cycle_start is not None
+        cycle_us = 2 * SLOT_US
+        phase_us = int(round((self.now - self.cycle_start) * 1e6)) % cycle_us
+        self.port.send(SLOT_SYNC, pb.SlotSync(epoch=self.epoch, phase_us=phase_us))
+        self.last_sync = self.now
+
+    # ------------------------------------------------------------------ ticks
+    @property
+    def state(self) -> int:
+        if self.failed:
+            return pb.MISSION_FAILED
+        return pb.MISSION_SUCCEEDED if self.ended else pb.MISSION_RUNNING
+
+    def tick(self, now: float, messages: list[tuple[Topic, Message]]) -> None:
+        self.now = now
+        for topic, msg in messages:
+            if topic is JOINT_STATE:
+                self.angles[msg.header.src] = msg.angle_rad
+            elif topic is IR_SAMPLES and self.ir is not None:
+                # Timed on arrival by this module's clock, as every `now` here.
+                self.ir.add(msg, self.port.rx_local_ns(msg) / 1e9)
+            elif topic is LATCH_REPORT:
+                self.latches[(msg.header.src, msg.face)] = msg.state
+            elif topic is FACE_CONTACT:
+                self.contacts[(msg.header.src, msg.face)] = (msg.peer_module, msg.peer_face,
+                                                             msg.orientation)
+        if self.failed or self.ended:
+            return
+        if self.cycle_start is not None and now - self.last_sync >= SYNC_PERIOD_S:
+            self._sync()
+        if now - self.last_status >= STATUS_PERIOD_S:
+            self._mission(pb.MISSION_RUNNING, self.phase)
+        self._watch_modules()
+        try:
+            next(self._script)
+        except StopIteration:
+            self.ended = True
+            self._mission(pb.MISSION_SUCCEEDED, self.phase)
+        except PhaseFailed as failure:
+            self.failed = True
+            self._hold(self.angles)
+            self._send_phase(pb.PHASE_ENDED, ok=False, reason=failure.reason)
+            self._mission(pb.MISSION_FAILED, failure.reason)
+
+    def _watch_modules(self) -> None:
+        gone = set(self.config.robot_module_ids) - set(self.live()) - self.dead
+        if not gone:
+            return
+        self.dead |= gone
+        self._hold(self.angles)            # stop moving first
+        needed = set(self.chains[self.moving].module_ids) | {self.moving, self.target}
+        if gone & needed and self.task.get("on_module_loss", "end") != "continue":
+            self.failed = True
+            self._send_phase(pb.PHASE_ENDED, ok=False, reason=11)
+            self._mission(pb.MISSION_FAILED, 11)
+            return
+        # Go on with the dead joints braked where they were.
+        self.chains = {end: self._chain_of(end) for end in (self.moving, self.target)}
+
+    # ------------------------------------------------------------- primitives
+    def _wait(self, seconds: float) -> Script:
+        end = self.now + seconds
+        while self.now < end:
+            yield
+
+    def _move(self, targets: dict[int, float], speed: float | None = None,
+              tolerance: float = MOVE_TOLERANCE_RAD, patience_s: float = 2.0) -> Script:
+        """Command ``targets`` and wait until every joint is there (True) or has stopped short."""
+        speed = speed or self.speed
+        start = self.now
+        travel = max((abs(a - self.angles.get(m, a)) for m, a in targets.items()), default=0.0)
+        deadline = start + travel / speed + patience_s
+        self._command(targets, speed)
+        while True:
+            yield
+            live = {m: a for m, a in targets.items() if m not in self.dead}
+            close = all(abs(self.angles[m] - a) <= tolerance for m, a in live.items())
+            # Two joint states after the command (10 Hz): the reading is not a stale one.
+            if close and self.now - start >= 0.25:
+                return True
+            if self.now > deadline:
+                log.debug("%.2f s move timed out: errors %s", self.now,
+                          {m: round(math.degrees(self.angles[m] - a), 3) for m, a in live.items()})
+                return False
+
+    def _ik(self, chain: DHChain, goal: np.ndarray, theta: list[float]) -> IKResult:
+        return solve_ik(chain, goal, theta, mode=self.mode)
+
+    def _move_face(self, goal: np.ndarray, speed: float | None = None,
+                   tolerance: float = MOVE_TOLERANCE_RAD, patience_s: float = 2.0,
+                   required: bool = True) -> Script:
+        """Inverse kinematics of the moving chain to put its tip face at ``goal``, then move."""
+        chain = self.chains[self.moving]
+        result = self._ik(chain, goal, self._theta(chain))
+        if not result.converged and required:
+            raise PhaseFailed(1)
+        targets = dict(zip(chain.module_ids, (float(t) for t in result.theta)))
+        return (yield from self._move(targets, speed, tolerance, patience_s))
+
+    def _begin(self, phase: int, method: int = 0) -> None:
+        self.phase = phase
+        self._send_phase(pb.PHASE_STARTED, method=method)
+
+    def _end(self, method: int = 0) -> None:
+        self._send_phase(pb.PHASE_ENDED, ok=True, method=method)
+
+    def _wants(self, name: str) -> bool:
+        return name in self.phases
+
+    # ----------------------------------------------------------------- script
+    def _run(self) -> Script:
+        needed = set(self.chains[self.moving].module_ids) | set(self.chains[self.target].module_ids)
+        while not needed <= set(self.angles):
+            yield                           # the first joint states are on their way
+        self._hold(needed)                  # a new coordinator stops the motion first
+        resume = self.memory.resume_phase()
+        if resume is None or resume <= pb.LONG_RANGE:
+            yield from self._long_range()
+        else:
+            t_m, t_t = self._poses()
+            self.orientation = nearest_orientation(t_m, t_t)
+            self._start_ir()
+        if self._wants("medium_range") and (resume or 0) <= pb.MEDIUM_RANGE \
+                and not self._latched():
+            yield from self._medium_range()
+        if self._wants("short_range") and not self._latched():
+            yield from self._short_range()
+        if self._wants("latch"):
+            yield from self._latch_phase()
+        if self._wants("release"):
+            yield from self._release()
+
+    # -------------------------------------------------------------- long range
+    def _plan(self, lateral: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+        t_m, t_t = self._poses()
+        self.orientation = nearest_orientation(t_m, t_t)
+        return mated_pose(t_t @ transform((0.0, lateral[0], lateral[1])), self.orientation,
+                          self.gap)
+
+    def _sees(self, since: float) -> bool:
+        assert self.ir is not None
+        peak = self.ir.peak(since)
+        return len(peak) == 2 and min(peak.values()) >= IR_SEEN_COUNTS
+
+    def _look(self) -> Script:
+        since = self.now
+        while self.now - since < ACQUIRE_S:
+            yield
+            if self._sees(since):
+                return True
+        return False
+
+    def _long_range(self) -> Script:
+        self._begin(pb.LONG_RANGE, pb.METHOD_INVERSE_KINEMATICS)
+        goal = self._plan()
+        self._start_ir()
+        if not (yield from self._move_face(goal, patience_s=10.0)):
+            raise PhaseFailed(2)
+        if (yield from self._look()):
+            self._end(pb.METHOD_INVERSE_KINEMATICS)
+            return
+        # Spiral search (paper III-A): goals around the first, ring by ring.
+        for point in self._spiral():
+            goal = self._plan(point)
+            if not (yield from self._move_face(goal, required=False)):
+                continue
+            if (yield from self._look()):
+                self._end(pb.METHOD_SPIRAL_SEARCH)
+                return
+        raise PhaseFailed(3)
+
+    def _spiral(self) -> list[tuple[float, float]]:
+        """Lateral offsets (y, z in the target face's frame), ring by ring outwards."""
+        points = []
+        for ring in range(1, SPIRAL_RINGS + 1):
+            r = ring * SPIRAL_STEP_M
+            if self.planar:
+                # In-plane lateral only: the target's axis perpendicular to the hinges.
+                _, t_t = self._poses()
+                hinge = self.chains[self.target].fk(self._theta(self.chains[self.target]))[:3, 2]
+                axis_y = abs(float(t_t[:3, 1] @ hinge)) < 0.5
+                points += [(r, 0.0), (-r, 0.0)] if axis_y else [(0.0, r), (0.0, -r)]
+            else:
+                n = 4 * ring
+                points += [(r * math.cos(2 * math.pi * i / n), r * math.sin(2 * math.pi * i / n))
+                           for i in range(n)]
+        return points
+
+    # ------------------------------------------------------------ medium range
+    def _readings(self, since: float) -> Script:
+        """Wait for a fresh, overlap-free set of both faces' readings; stop moving if they stop."""
+        assert self.ir is not None
+        held = False
+        while True:
+            r = self.ir.centering_readings(since)
+            if r is not None:
+                return r
+            waited = self.now - since
+            if waited > LOST_READINGS_S and not held:
+                self._hold(self.chains[self.moving].module_ids)
+                held = True
+            if waited > GIVE_UP_READINGS_S:
+                raise PhaseFailed(4)
+            yield
+
+    def _medium_range(self) -> Script:
+        method_name = self.task.get("medium_method", "auto")
+        method_id = {"auto": pb.METHOD_AUTO, "centering": pb.METHOD_CENTERING,
+                     "computed_offset": pb.METHOD_COMPUTED_OFFSET}[method_name]
+        self._begin(pb.MEDIUM_RANGE, method_id)
+        if self.gen == "G2" and self.orientation % 2:
+            raise PhaseFailed(12)
+        self._new_assembler()
+        if self.gen == "G2" and self._wants("short_range"):
+            # "The two latches are opened" (paper III-D): the SMA needs ~10 s; start now.
+            for face in ((self.moving, 1), (self.target, 1)):
+                self._latch(face, pb.LATCH_ACTION_OPEN)
+        end_gap = MEDIUM_END_GAP_M[self.gen]
+        last: mr.OffsetEstimate | None = None
+        used = method_id
+        since = self.now
+        for _ in range(MEDIUM_MAX_STEPS):
+            readings = yield from self._readings(since)
+            model = self._model_offset()
+            chosen = method_name
+            if method_name == "auto":
+                chosen = mr.choose_method(self.gen, readings, last, ambient=AMBIENT_COUNTS).method
+            step = None
+            if chosen == "computed_offset":
+                assert self.ir is not None
+                r16 = self.ir.estimate_readings(since)
+                est = mr.estimate_offset(self.gen, r16, last.offset if last and last.converged
+                                         else model, ambient=AMBIENT_COUNTS)
+                last = est
+                if est.converged:
+                    self._calibrate_gap(model, est.gap)
+                    step = self._offset_step(est.offset, end_gap,
+                                             translation_only=method_name == "auto")
+                    used = pb.METHOD_COMPUTED_OFFSET
+                elif method_name == "computed_offset":
+                    raise PhaseFailed(5)
+            if step is None:
+                step = self._centering_step(readings, model, end_gap)
+                used = pb.METHOD_CENTERING
+            p, delta, done = step
+            log.debug("%.2f s medium %s: model %s est %s delta %s done %s", self.now,
+                      chosen, np.round(model * [1e3, 1e3, 1e3, 57.3, 57.3, 57.3], 2),
+                      np.round(p * [1e3, 1e3, 1e3, 57.3, 57.3, 57.3], 2),
+                      np.round(delta * [1e3, 1e3, 1e3, 57.3, 57.3, 57.3], 3), done)
+            if done:
+                self._hold(self.chains[self.moving].module_ids)
+                self._end(used)
+                return
+            t_o = invert(o.offset_transform(p)) @ o.offset_transform(p + delta)
+            t_m, _ = self._poses()
+            yield from self._move_face(t_m @ t_o, speed=SMALL_SPEED_RAD_S, patience_s=0.6,
+                                       required=False)
+            since = self.now
+        raise PhaseFailed(5)
+
+    def _calibrate_gap(self, model: np.ndarray, measured: float) -> None:
+        """Learn the kinematic model's gap error while the IR can still measure the gap."""
+        if IR_GAP_BAND_M[0] <= measured <= IR_GAP_BAND_M[1]:
+            bias = float(model[0]) - measured
+            self.gap_bias = bias if self.gap_bias is None else 0.7 * self.gap_bias + 0.3 * bias
+
+    def _mask(self, d: np.ndarray) -> np.ndarray:
+        """Planar robots cannot move out of their plane: drop z, alpha and beta."""
+        if self.planar:
+            d = d.copy()
+            d[[2, 3, 4]] = 0.0
+        return d
+
+    def _centering_step(self, readings: np.ndarray, model: np.ndarray, end_gap: float
+                        ) -> tuple[np.ndarray, np.ndarray, bool]:
+        """The paper's centering step, gated on the directions this robot can move.
+
+        The gap for the derivatives: G2 from the kinematic model (its readings
+        cannot tell); G3 fitted from the readings while they are not
+        saturated, then the model's gap corrected by the error learnt there.
+        """
+        if self.gen == "G3":
+            st = mr.centering_step(self.gen, readings, ambient=AMBIENT_COUNTS)
+            self._calibrate_gap(model, st.gap)
+            if st.gap < IR_GAP_BAND_M[0]:
+                gap = max(0.0, float(model[0]) - (self.gap_bias or 0.0))
+                st = mr.centering_step(self.gen, readings, gap=gap, ambient=AMBIENT_COUNTS)
+            else:
+                gap = st.gap
+        else:
+            gap = max(float(model[0]), mr.G2_MIN_GAP)
+            st = mr.centering_step(self.gen, readings, gap=gap, ambient=AMBIENT_COUNTS)
+        d = (self._planar_centering(st, float(model[5]), YAW_PRIOR_COUNTS_PER_DEG[self.gen])
+             if self.planar else st.delta)
+        off = max(math.hypot(d[1], d[2]) / CENTRING_GATE_M,
+                  float(np.max(np.abs(d[3:]))) / CENTRING_GATE_RAD)
+        if self.gen == "G3" and gap < IR_GAP_BAND_M[0]:
+            dx = end_gap - gap          # saturated: close on the calibrated model
+        elif st.dE_dx > 0.0 and st.d2E_dx2 > 1e-12:
+            dx = -st.dE_dx / st.d2E_dx2 * 1e-3
+        else:
+            dx = -0.002                 # past the curves' peak (G2 ~36 mm): close in
+        dx = max(dx * max(0.0, 1.0 - off), end_gap - gap)
+        dx = max(-MAX_CLOSE_M, min(MAX_CLOSE_M, dx))
+        delta = d * st.step_scale
+        delta[0] = dx
+        done = off < 1.0 and gap <= end_gap + 2e-4
+        return o.aligned_offset(gap), delta, done
+
+    @staticmethod
+    def _planar_centering(st: mr.CenteringStep, model_yaw: float, prior: float) -> np.ndarray:
+        """The centering step solved for the in-plane directions alone (y and gamma).
+
+        A planar robot cannot correct z, alpha or beta; solving for all five
+        and dropping three would let their imbalance (a sagging plate, a
+        tilted part) leak into the two it can move. The yaw also carries the
+        kinematic model's belief (``model_yaw``, rad) as a prior of
+        ``prior`` counts per degree (:data:`YAW_PRIOR_COUNTS_PER_DEG`): on G2 the part errors can balance
+        the equations 10-15 degrees off (the IR sees yaw weakly), while the
+        joint encoders know it to about a degree.
+        """
+        idx = [0, 4]                                   # y, gamma in (y, z, alpha, beta, gamma)
+        h = st.H[np.ix_(idx, idx)].copy()
+        j = st.J[idx].copy()
+        s_max = float(st.singular_values[0]) if st.singular_values.size else 0.0
+        lam = 0.3 ** 2 + (0.05 * s_max) ** 2           # centering_step's default damping
+        w2 = prior ** 2
+        h[1, 1] += w2
+        j[1] += w2 * math.degrees(model_yaw)
+        # Where centering_step holds the lateral and angles (past G2's peak, G3
+        # saturated), so does this.
+        held = not np.any(st.delta[1:])
+        dp = (np.zeros(2) if held or not st.used.any()
+              else -np.linalg.solve(h + lam * np.eye(2), j))
+        d = np.zeros(6)
+        d[0] = st.delta[0]
+        d[1] = dp[0] * 1e-3                            # mm -> m
+        d[5] = math.radians(float(dp[1]))              # deg -> rad
+        return d
+
+    def _offset_step(self, p: np.ndarray, end_gap: float, translation_only: bool = False
+                     ) -> tuple[np.ndarray, np.ndarray, bool]:
+        """Toward aligned at ``end_gap`` from a computed offset, in a small move.
+
+        ``translation_only`` (auto): the angles are left to centering, which
+        is far less sensitive to the plates' part errors.
+        """
+        goal = o.aligned_offset(end_gap)
+        d = goal - p
+        d[3:] = [_wrap(float(v)) for v in d[3:]]
+        if translation_only:
+            d[3:] = 0.0
+            goal[0] = max(end_gap, IR_GAP_BAND_M[0])
+            d[0] = goal[0] - p[0]
+        d = self._mask(d)
+        lateral = math.hypot(p[1], p[2])
+        angle = float(np.max(np.abs(d[3:])))
+        done = (abs(d[0]) < 3e-4 and lateral < CENTRED_M and angle < CENTRED_RAD
+                and not translation_only)
+        scale = min(0.6, 0.003 / max(float(np.linalg.norm(d[:3])), 1e-9),
+                    math.radians(3.0) / max(angle, 1e-9))
+        return p, scale * d, done
+
+    # ------------------------------------------------------------- short range
+    def _latched(self) -> bool:
+        return any(self.latches.get(f) == pb.LATCH_LATCHED
+                   for f in ((self.moving, 1), (self.target, 1)))
+
+    def _wait_latches(self, state: int, faces: list[Face], timeout: float) -> Script:
+        start = self.now
+        while not all(self.latches.get(f) == state for f in faces):
+            if self.now - start > timeout:
+                return False
+            yield
+        return True
+
+    def _wiggle_offsets(self) -> list[np.ndarray]:
+        w, a = WIGGLE_M[self.gen], WIGGLE_RAD
+        moves = [(0, w, 0, 0, 0, 0), (0, -w, 0, 0, 0, 0), (0, 0, 0, 0, 0, a), (0, 0, 0, 0, 0, -a)]
+        if not self.planar:
+            moves += [(0, 0, w, 0, 0, 0), (0, 0, -w, 0, 0, 0), (0, 0, 0, 0, a, 0),
+                      (0, 0, 0, 0, -a, 0)]
+        moves.append((0, 0, 0, 0, 0, 0))
+        return [transform(m[:3], m[3:]) for m in moves]
+
+    def _press(self) -> Script:
+        """Forward along the face normal past contact, then wiggle while pressing."""
+        gap = max(0.0, float(self._model_offset()[0]))
+        t_m, _ = self._poses()
+        travel = gap + PRESS_M[self.gen]
+        # In short straight steps: one long joint-space move would swing the
+        # face off the line between the plates.
+        steps = max(1, math.ceil(travel / FORWARD_STEP_M))
+        for i in range(1, steps + 1):
+            press = t_m @ transform((travel * i / steps, 0.0, 0.0))
+            yield from self._move_face(press, speed=SMALL_SPEED_RAD_S,
+                                       patience_s=1.0 if i == steps else 0.3, required=False)
+        for wiggle in self._wiggle_offsets():
+            if self._latched():
+                return
+            yield from self._move_face(press @ wiggle, speed=SMALL_SPEED_RAD_S, patience_s=0.3,
+                                       required=False)
+
+    def _short_range(self) -> Script:
+        self._begin(pb.SHORT_RANGE, pb.METHOD_WIGGLE)
+        faces = [(self.moving, 1), (self.target, 1)]
+        if self.gen == "G2":
+            for face in faces:
+                self._latch(face, pb.LATCH_ACTION_OPEN)
+            if not (yield from self._wait_latches(pb.LATCH_OPEN, faces, SMA_WAIT_S)):
+                raise PhaseFailed(6)
+            yield from self._press()
+            self._end(pb.METHOD_WIGGLE)
+            return
+        for _ in range(SHORT_TRIES):
+            yield from self._press()
+            if self._latched():
+                self._end(pb.METHOD_WIGGLE)
+                return
+        raise PhaseFailed(7)
+
+    # ------------------------------------------------------------------ latch
+    def _latch_phase(self) -> Script:
+        self._begin(pb.LATCH, pb.METHOD_LATCHING)
+        faces = [(self.moving, 1), (self.target, 1)]
+        if self.gen == "G2":
+            for attempt in range(SHORT_TRIES):
+                for face in faces:
+                    self._latch(face, pb.LATCH_ACTION_CLOSE)
+                start = self.now
+                while self.now - start < LATCH_WAIT_S and not self._latched():
+                    yield
+                if self._latched():
+                    break
+                # Closed empty: the pins were not home. Open, wiggle again, close.
+                for face in faces:
+                    self._latch(face, pb.LATCH_ACTION_OPEN)
+                if not (yield from self._wait_latches(pb.LATCH_OPEN, faces, SMA_WAIT_S)):
+                    raise PhaseFailed(6)
+                yield from self._press()
+        start = self.now
+        while not self._confirmed():
+            if self.now - start > 3.0:
+                raise PhaseFailed(7 if not self._latched() else 8)
+            yield
+        # Latched: stop pressing, and the robot has one more connection.
+        self._hold(self.chains[self.moving].module_ids)
+        for a, b in (((self.moving, 1), (self.target, 1)), ((self.target, 1), (self.moving, 1))):
+            self.topology.report(Contact(a, b, self.orientation))
+        self._end(pb.METHOD_LATCHING)
+
+    def _confirmed(self) -> bool:
+        """Latched by the latch sensors, and the IR agrees (paper III-C, IV-C)."""
+        if not self._latched():
+            return False
+        assert self.ir is not None
+        peak = self.ir.peak(self.now - 0.5)
+        if self.gen == "G2":
+            # G2's recessed parts are blind at contact: docked plates read nothing.
+            return bool(peak) and max(peak.values()) < IR_SEEN_COUNTS
+        # G3: docked plates see each other at full strength, and say who they are.
+        peer = self.contacts.get((self.moving, 1))
+        return bool(peak) and min(peak.values()) >= 200 and (peer is None or peer[0] == self.target)
+
+    # ---------------------------------------------------------------- release
+    def _release(self) -> Script:
+        self._begin(pb.RELEASE, pb.METHOD_RELEASE)
+        face = tuple(self.task["release"])
+        undock = face in ((self.moving, 1), (self.target, 1))
+        if undock and self.topology.would_split((self.moving, 1)) \
+                and not self.task.get("allow_split", False):
+            raise PhaseFailed(9)
+        faces = [(self.moving, 1), (self.target, 1)] if undock else [face]
+        for f in faces:
+            self._latch(f, pb.LATCH_ACTION_OPEN)
+        if not (yield from self._wait_latches(pb.LATCH_OPEN, faces, SMA_WAIT_S)):
+            raise PhaseFailed(10)
+        if undock:
+            t_m, _ = self._poses()
+            yield from self._move_face(t_m @ transform((-BACK_OFF_M, 0.0, 0.0)), required=False)
+            for f in faces:
+                self.topology.forget(f)
+        else:
+            # The released chain now hangs off the moving chain: one longer arm,
+            # whose new tip (the released plate) backs away from its frame.
+            grown = self._grown_chain()
+            theta = DHChain.join_angles(self._theta(self.chains[self.moving]),
+                                        self._theta(self.chains[self.target]))
+            tip = grown.fk(theta)
+            result = self._ik(grown, tip @ transform((-BACK_OFF_M, 0.0, 0.0)), list(theta))
+            n_m = len(self.chains[self.moving].module_ids)
+            targets = dict(zip(self.chains[self.moving].module_ids,
+                               (float(t) for t in result.theta[:n_m])))
+            # The joined chain walks the target chain backwards: its angles are negated.
+            for j, m in enumerate(reversed(self.chains[self.target].module_ids)):
+                targets[m] = -float(result.theta[n_m + j])
+            yield from self._move(targets)
+            self.joined = grown
+        for f in faces:
+            self._latch(f, pb.LATCH_ACTION_CLOSE)
+        self._end(pb.METHOD_RELEASE)
+
+    def _grown_chain(self) -> DHChain:
+        mover, target = self.chains[self.moving], self.chains[self.target]
+        return mover.join(target, self.orientation)

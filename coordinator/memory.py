@@ -1,0 +1,40 @@
+"""What a module remembers of the robot bus, so that it can take over as coordinator.
+
+Nothing may live only in the coordinator's memory (a SIGKILL loses it). The
+module next in line (the deputy: the one the election rule would pick if the
+coordinator went) listens to the joint states, latch reports and phase
+reports on the bus, as any CAN node could; when it is elected, its new
+coordinator role starts from that memory and from the sensors. A dead
+module's last reported angle is where its brake holds it.
+"""
+
+from __future__ import annotations
+
+from google.protobuf.message import Message
+
+from bus.catalogue import JOINT_STATE, LATCH_REPORT, PHASE, Topic
+from bus.proto import polybot_pb2 as pb
+
+
+class BusMemory:
+    def __init__(self) -> None:
+        self.angles: dict[int, float] = {}
+        self.latches: dict[tuple[int, int], int] = {}
+        self.phase: pb.PhaseReport | None = None
+
+    def observe(self, messages: list[tuple[Topic, Message]]) -> None:
+        for topic, msg in messages:
+            if topic is JOINT_STATE:
+                self.angles[msg.header.src] = msg.angle_rad
+            elif topic is LATCH_REPORT:
+                self.latches[(msg.header.src, msg.face)] = msg.state
+            elif topic is PHASE:
+                self.phase = msg
+
+    def resume_phase(self) -> int | None:
+        """The docking phase the robot was in (None: it had not started, or it ended)."""
+        if self.phase is None:
+            return None
+        if self.phase.event == pb.PHASE_ENDED:
+            return self.phase.phase + 1 if self.phase.ok else None
+        return self.phase.phase
