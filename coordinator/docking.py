@@ -53,7 +53,7 @@ from bus.proto import polybot_pb2 as pb
 from coordinator import medium_range as mr
 from coordinator.ir_readings import ReadingAssembler, offset_of
 from coordinator.kinematics import (DHChain, IKResult, invert, mated_pose, nearest_orientation,
-                                    solve_ik, transform)
+                                    quarter_rot_x, solve_ik, transform)
 from coordinator.memory import BusMemory
 from coordinator.topology import Contact, Topology
 from modules.config import FirmwareConfig
@@ -106,10 +106,6 @@ REASONS = {1: "IK found no way to the goal", 2: "the joints stalled on the way",
            7: "the faces did not latch", 8: "latch not confirmed",
            9: "release refused: it would split the robot", 10: "the latch did not open",
            11: "a module the task needs vanished", 12: "G2 IR cannot guide this orientation"}
-
-
-def _quarter(k: int) -> np.ndarray:
-    return transform((0.0, 0.0, 0.0), (math.pi / 2 * k, 0.0, 0.0))
 
 
 def _wrap(a: float) -> float:
@@ -201,7 +197,7 @@ class Dock:
     def _model_offset(self) -> np.ndarray:
         """Where the kinematic model puts the moving face: the optics offset in the target's frame."""
         t_m, t_t = self._poses()
-        return offset_of(invert(t_t @ _quarter(self.orientation - 2)) @ t_m)
+        return offset_of(invert(t_t @ quarter_rot_x(90 * (self.orientation - 2))) @ t_m)
 
     # ---------------------------------------------------------------- the bus
     def _send_phase(self, event: int, ok: bool = False, reason: int = 0, method: int = 0) -> None:

@@ -26,14 +26,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from bus.proto import polybot_pb2 as pb
+from coordinator.kinematics import quarter_rot_x
 from physics import optics as o
 
 Face = tuple[int, int]          # (module id, face)
-
-
-def _quarter(k: int) -> np.ndarray:
-    c, s = round(math.cos(k * math.pi / 2)), round(math.sin(k * math.pi / 2))
-    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]], dtype=float)
 
 
 def _match(positions: np.ndarray, turned: np.ndarray) -> np.ndarray | None:
@@ -56,7 +52,7 @@ def relabel(generation: str, quarter_turns: int) -> tuple[np.ndarray, np.ndarray
     layout is not symmetric under that turn (G2 at an odd number of quarter turns).
     """
     lay = o.optics_for(generation).layout
-    back = _quarter(-quarter_turns % 4)
+    back = quarter_rot_x(-90 * quarter_turns)[:3, :3]
     e = _match(lay.emitter_positions, lay.emitter_positions @ back.T)
     d = _match(lay.detector_positions, lay.detector_positions @ back.T)
     if e is None or d is None:

@@ -91,7 +91,7 @@ def trans_x(distance: float) -> np.ndarray:
     return t
 
 
-def _quarter_rot_x(alpha_deg: int) -> np.ndarray:
+def quarter_rot_x(alpha_deg: int) -> np.ndarray:
     """Rx(alpha) for alpha a multiple of 90 degrees, with exact 0/1 entries.
 
     Exact entries keep twisted chains free of 1e-17 cross terms (MuJoCo's
@@ -180,7 +180,7 @@ def mated_pose(t_other: np.ndarray, orientation: int = 0, gap: float = 0.0) -> n
     turns about ``t_other``'s normal. Same as ``physics.latch.mated_transform``.
     Symmetric: ``mated_pose(mated_pose(T, k), k) == T``.
     """
-    m = _quarter_rot_x(90 * (orientation % 4)) @ FLIP
+    m = quarter_rot_x(90 * (orientation % 4)) @ FLIP
     m[0, 3] = gap
     return t_other @ m
 
@@ -314,7 +314,7 @@ class DHChain:
                 continue
             pending_a += L / 2                      # plate A to the hinge
             if first:
-                pre = pre @ _quarter_rot_x(pending_alpha) @ trans_x(pending_a)
+                pre = pre @ quarter_rot_x(pending_alpha) @ trans_x(pending_a)
                 first = False
             else:
                 dh.append(DHParam(pending_a, pending_alpha % 360))
@@ -324,7 +324,7 @@ class DHChain:
         self.dh: tuple[DHParam, ...] = tuple(dh)
         self._pre = pre                  # base -> first hinge frame (before its rotation)
         self._pre_local = invert(self.base) @ pre
-        const = np.stack([trans_x(p.a) @ _quarter_rot_x(p.alpha_deg) for p in dh])
+        const = np.stack([trans_x(p.a) @ quarter_rot_x(p.alpha_deg) for p in dh])
         self._const = const              # (n, 4, 4): Tx(a_i) Rx(alpha_i), T_e last
         self._const_inv = np.stack([invert(c) for c in const])
         self._template = const.copy()       # rows 2-3 of Rz(theta) C_i are those of C_i
