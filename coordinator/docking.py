@@ -72,6 +72,7 @@ APPROACH_GAP_M = {"G2": 0.035, "G3": 0.030}
 SLOT_US = 8000           # one face's emitter slot: four 2 ms sub-slots
 SYNC_PERIOD_S = 1.0      # re-sync often: clocks 100 ppm apart drift 0.1 ms a second
 IR_SEEN_COUNTS = 20      # a reading this far above ambient: the faces see each other
+DOCKED_COUNTS = 200      # G3 plates at contact read at least this (opposite pairs saturate)
 ACQUIRE_S = 1.0          # how long to look for the other face after a long-range move
 SPIRAL_STEP_M = 0.008    # spiral search: lateral spacing of the goals (G3 band ~ +-20 mm)
 SPIRAL_RINGS = 4
@@ -108,6 +109,11 @@ REASONS = {1: "IK found no way to the goal", 2: "the joints stalled on the way",
            11: "a module the task needs vanished", 12: "G2 IR cannot guide this orientation"}
 
 
+def _mm_deg(offset: np.ndarray) -> np.ndarray:
+    """A 6-D offset in mm and degrees, for the debug log."""
+    return np.round(offset * np.array([1e3, 1e3, 1e3, *(3 * [180 / math.pi])]), 3)
+
+
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
@@ -136,7 +142,6 @@ class Dock:
         self.live = live or (lambda: config.robot_module_ids)
         self.memory = memory or BusMemory()
         self.angles: dict[int, float] = dict(self.memory.angles)
-        self.moving_now: set[int] = set()
         self.latches: dict[Face, int] = dict(self.memory.latches)
         self.contacts: dict[Face, tuple[int, int, int]] = {}
         self.dead: set[int] = set()
@@ -148,8 +153,6 @@ class Dock:
         self.now = 0.0
         self.phase: int = pb.DOCK_PHASE_NONE
         self.failed = self.ended = False
-        self.detail = 0
-        self.joined: DHChain | None = None
         self.orientation = 0
         self.gap_bias: float | None = None
         self.topology = self._configured_topology()
@@ -171,7 +174,7 @@ class Dock:
         # A module that died holds its last angle (its brake): IK must not move it.
         lo, hi = chain.lower.copy(), chain.upper.copy()
         for j, m in enumerate(chain.module_ids):
-            if m in getattr(self, "dead", ()) and m in self.angles:
+            if m in self.dead and m in self.angles:
                 lo[j] = hi[j] = self.angles[m]
         chain._set_limits((lo, hi))
         return chain
@@ -179,8 +182,8 @@ class Dock:
     def _configured_topology(self) -> Topology:
         topo = Topology(self.config.robot_module_ids)
         for cfg in self.config.chains:
-            segs = [link for link in cfg["links"]]
-            for prev, link in zip(segs, segs[1:]):
+            links = cfg["links"]
+            for prev, link in zip(links, links[1:]):
                 if prev[0] == "segment" and link[0] == "segment":
                     k = int(link[2]) // 90
                     topo.report(Contact((prev[1], 1), (link[1], 0), k))
@@ -304,11 +307,6 @@ class Dock:
         self.chains = {end: self._chain_of(end) for end in (self.moving, self.target)}
 
     # ------------------------------------------------------------- primitives
-    def _wait(self, seconds: float) -> Script:
-        end = self.now + seconds
-        while self.now < end:
-            yield
-
     def _move(self, targets: dict[int, float], speed: float | None = None,
               tolerance: float = MOVE_TOLERANCE_RAD, patience_s: float = 2.0) -> Script:
         """Command ``targets`` and wait until every joint is there (True) or has stopped short."""
@@ -421,11 +419,8 @@ class Dock:
         for ring in range(1, SPIRAL_RINGS + 1):
             r = ring * SPIRAL_STEP_M
             if self.planar:
-                # In-plane lateral only: the target's axis perpendicular to the hinges.
-                _, t_t = self._poses()
-                hinge = self.chains[self.target].fk(self._theta(self.chains[self.target]))[:3, 2]
-                axis_y = abs(float(t_t[:3, 1] @ hinge)) < 0.5
-                points += [(r, 0.0), (-r, 0.0)] if axis_y else [(0.0, r), (0.0, -r)]
+                # In-plane only: a face's z is its hinge axis (DH), so its y lies in the plane.
+                points += [(r, 0.0), (-r, 0.0)]
             else:
                 n = 4 * ring
                 points += [(r * math.cos(2 * math.pi * i / n), r * math.sin(2 * math.pi * i / n))
@@ -489,10 +484,8 @@ class Dock:
                 step = self._centering_step(readings, model, end_gap)
                 used = pb.METHOD_CENTERING
             p, delta, done = step
-            log.debug("%.2f s medium %s: model %s est %s delta %s done %s", self.now,
-                      chosen, np.round(model * [1e3, 1e3, 1e3, 57.3, 57.3, 57.3], 2),
-                      np.round(p * [1e3, 1e3, 1e3, 57.3, 57.3, 57.3], 2),
-                      np.round(delta * [1e3, 1e3, 1e3, 57.3, 57.3, 57.3], 3), done)
+            log.debug("%.2f s medium %s: model %s est %s delta %s done %s", self.now, chosen,
+                      _mm_deg(model), _mm_deg(p), _mm_deg(delta), done)
             if done:
                 self._hold(self.chains[self.moving].module_ids)
                 self._end(used)
@@ -670,7 +663,7 @@ class Dock:
         self._begin(pb.LATCH, pb.METHOD_LATCHING)
         faces = [(self.moving, 1), (self.target, 1)]
         if self.gen == "G2":
-            for attempt in range(SHORT_TRIES):
+            for _ in range(SHORT_TRIES):
                 for face in faces:
                     self._latch(face, pb.LATCH_ACTION_CLOSE)
                 start = self.now
@@ -706,7 +699,8 @@ class Dock:
             return bool(peak) and max(peak.values()) < IR_SEEN_COUNTS
         # G3: docked plates see each other at full strength, and say who they are.
         peer = self.contacts.get((self.moving, 1))
-        return bool(peak) and min(peak.values()) >= 200 and (peer is None or peer[0] == self.target)
+        return (bool(peak) and min(peak.values()) >= DOCKED_COUNTS
+                and (peer is None or peer[0] == self.target))
 
     # ---------------------------------------------------------------- release
     def _release(self) -> Script:
@@ -734,14 +728,13 @@ class Dock:
                                         self._theta(self.chains[self.target]))
             tip = grown.fk(theta)
             result = self._ik(grown, tip @ transform((-BACK_OFF_M, 0.0, 0.0)), list(theta))
-            n_m = len(self.chains[self.moving].module_ids)
-            targets = dict(zip(self.chains[self.moving].module_ids,
-                               (float(t) for t in result.theta[:n_m])))
-            # The joined chain walks the target chain backwards: its angles are negated.
-            for j, m in enumerate(reversed(self.chains[self.target].module_ids)):
-                targets[m] = -float(result.theta[n_m + j])
+            mover, target = self.chains[self.moving], self.chains[self.target]
+            n_m = len(mover.module_ids)
+            targets = dict(zip(mover.module_ids, (float(t) for t in result.theta[:n_m])))
+            # The joined chain walks the target chain backwards (join_angles' inverse).
+            targets.update(zip(target.module_ids,
+                               (float(t) for t in DHChain.reverse_angles(result.theta[n_m:]))))
             yield from self._move(targets)
-            self.joined = grown
         for f in faces:
             self._latch(f, pb.LATCH_ACTION_CLOSE)
         self._end(pb.METHOD_RELEASE)

@@ -21,9 +21,7 @@ STALL_S = 10.0           # no joint came closer for this long: the task failed
 class ScriptedMotion:
     """Command every listed joint to its target; succeed when all have settled there."""
 
-    def __init__(self, task: dict[str, Any], epoch: int, port: RobotBusPort,
-                 report: bool = True) -> None:
-        self.report = report   # False: part of a bigger task, which reports the mission
+    def __init__(self, task: dict[str, Any], epoch: int, port: RobotBusPort) -> None:
         self.targets = {int(k): math.radians(v) for k, v in task.get("targets_deg", {}).items()}
         self.tolerance = math.radians(task.get("tolerance_deg", 1.0)) / 2
         self.speed = math.radians(task.get("max_speed_deg_s", 45.0))
@@ -66,8 +64,7 @@ class ScriptedMotion:
             self.state = pb.MISSION_SUCCEEDED
         elif now - self.best_time > STALL_S:
             self.state = pb.MISSION_FAILED
-        if self.report and (self.state != pb.MISSION_RUNNING
-                            or now - self.last_status >= STATUS_PERIOD_S):
+        if self.state != pb.MISSION_RUNNING or now - self.last_status >= STATUS_PERIOD_S:
             self._publish(now, at_target)
 
 
