@@ -280,6 +280,8 @@ class Dock:
         if now - self.last_status >= STATUS_PERIOD_S:
             self._mission(pb.MISSION_RUNNING, self.phase)
         self._watch_modules()
+        if self.failed:
+            return
         try:
             next(self._script)
         except StopIteration:
