@@ -39,6 +39,11 @@ MISSION_NAMES = {pb.MISSION_UNKNOWN: "unknown", pb.MISSION_RUNNING: "running",
                  pb.MISSION_SUCCEEDED: "succeeded", pb.MISSION_FAILED: "failed"}
 
 
+def _beyond(error: dict[str, float], bounds: dict[str, float]) -> list[str]:
+    """The components of a phase's end error past their bounds, as "name value > bound"."""
+    return [f"{k} {error[k]:.1f} > {v:g}" for k, v in bounds.items() if error[k] > v]
+
+
 @dataclass
 class JointResult:
     module_id: int
@@ -220,15 +225,14 @@ class Supervisor:
                 return Evaluation(False, f"no ground truth after {phase['name']} ended", joints)
             if phase["name"] == "long_range":
                 low, high = IR_BAND_MM[self.scenario.generation.name]
-                over = [f"{k} {err[k]:.1f} > {v:g}" for k, v in ACQUISITION.items() if err[k] > v]
+                over = _beyond(err, ACQUISITION)
                 if not low <= err["gap_mm"] <= high:
                     over.append(f"gap {err['gap_mm']:.1f} mm outside the IR band {low:g}-{high:g}")
                 if over:
                     return Evaluation(False, "long range ended outside the acquisition region: "
                                       + ", ".join(over), joints)
             elif phase["name"] == "medium_range":
-                over = [f"{k} {err[k]:.1f} > {v:g}" for k, v in MEDIUM_BOUNDS.items()
-                        if err[k] > v]
+                over = _beyond(err, MEDIUM_BOUNDS)
                 if over:
                     return Evaluation(False, "medium range ended outside the short range's "
                                       "tolerance: " + ", ".join(over), joints)
