@@ -262,6 +262,19 @@ FACE_CONTACT = Topic(
         CanField("seq", 8),
     )),
 )
+TOPOLOGY = Topic(
+    "topology", Plane.BUS, "topology", pb.TopologyChange, None,
+    CanLayout(0x0C, ("src",), (
+        CanField("epoch", 16),
+        CanField("module_a", 8),
+        CanField("face_a", 1),
+        CanField("module_b", 8),
+        CanField("face_b", 1),
+        CanField("orientation", 2),
+        CanField("joined", 4),
+        CanField("seq", 16),
+    )),
+)
 SENSE = Topic("sense", Plane.HW, "{module}/sense", pb.Sense)
 DRIVE = Topic(
     "drive", Plane.HW, "{module}/drive", pb.Drive,
@@ -273,7 +286,7 @@ TRUTH = Topic("truth", Plane.TRUTH, "state", pb.Truth, _truth_finite)
 
 TOPICS: tuple[Topic, ...] = (
     JOINT_STATE, JOINT_COMMAND, MISSION, PHASE, ELECTION, SLOT_ASSIGN, SLOT_SYNC, IR_SAMPLES,
-    LATCH_COMMAND, LATCH_REPORT, FACE_CONTACT, SENSE, DRIVE, SIM_STATUS, SIM_CONTROL, TRUTH,
+    LATCH_COMMAND, LATCH_REPORT, FACE_CONTACT, TOPOLOGY, SENSE, DRIVE, SIM_STATUS, SIM_CONTROL, TRUTH,
 )
 
 

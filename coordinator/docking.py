@@ -48,14 +48,14 @@ import numpy as np
 from google.protobuf.message import Message
 
 from bus.catalogue import (FACE_CONTACT, IR_SAMPLES, JOINT_COMMAND, JOINT_STATE, LATCH_COMMAND,
-                           LATCH_REPORT, MISSION, PHASE, SLOT_ASSIGN, SLOT_SYNC, Topic)
+                           LATCH_REPORT, MISSION, PHASE, SLOT_ASSIGN, SLOT_SYNC, TOPOLOGY, Topic)
 from bus.proto import polybot_pb2 as pb
 from coordinator import medium_range as mr
 from coordinator.ir_readings import ReadingAssembler, offset_of
 from coordinator.kinematics import (DHChain, IKResult, invert, mated_pose, nearest_orientation,
                                     quarter_rot_x, solve_ik, transform)
 from coordinator.memory import BusMemory
-from coordinator.topology import Contact, Topology
+from coordinator.topology import Topology
 from modules.config import FirmwareConfig
 from modules.robot_bus import RobotBusPort
 from physics import optics as o
@@ -78,8 +78,11 @@ SPIRAL_STEP_M = 0.008    # spiral search: lateral spacing of the goals (G3 band 
 SPIRAL_RINGS = 4
 STATUS_PERIOD_S = 1.0
 # Medium range ends centred at this gap: G2 just above its blind distance
-# (short range closes the rest blind); G3 near contact (paper IV-D: ~1 mm).
-MEDIUM_END_GAP_M = {"G2": mr.G2_MIN_GAP + 0.001, "G3": 0.0005}
+# (short range closes the rest blind); G3 at what its calibrated kinematic
+# model believes is contact, which leaves about a millimetre (paper IV-D: ~1
+# mm) since the learnt gap error is good to a millimetre and a tilted plate's
+# edge leads its centre.
+MEDIUM_END_GAP_M = {"G2": mr.G2_MIN_GAP + 0.001, "G3": 0.0}
 MEDIUM_MAX_STEPS = 120
 CENTRED_M, CENTRED_RAD = 0.0005, math.radians(1.0)
 CENTRING_GATE_M, CENTRING_GATE_RAD = 0.0003, math.radians(0.3)   # as medium_range's gate
@@ -156,6 +159,8 @@ class Dock:
         self.orientation = 0
         self.gap_bias: float | None = None
         self.topology = self._configured_topology()
+        for change in self.memory.topology_changes:     # what an earlier term joined or undid
+            self.topology.apply(change)
         for topic in (IR_SAMPLES, LATCH_REPORT, FACE_CONTACT):
             port.listen(topic)
         self._script = self._run()
@@ -185,10 +190,15 @@ class Dock:
             links = cfg["links"]
             for prev, link in zip(links, links[1:]):
                 if prev[0] == "segment" and link[0] == "segment":
-                    k = int(link[2]) // 90
-                    topo.report(Contact((prev[1], 1), (link[1], 0), k))
-                    topo.report(Contact((link[1], 0), (prev[1], 1), k))
+                    topo.join((prev[1], 1), (link[1], 0), int(link[2]) // 90)
         return topo
+
+    def _change_topology(self, a: Face, b: Face, joined: bool) -> None:
+        """Join or undo a connection, and say so on the bus (the deputy remembers it)."""
+        change = pb.TopologyChange(epoch=self.epoch, module_a=a[0], face_a=a[1], module_b=b[0],
+                                   face_b=b[1], orientation=self.orientation, joined=joined)
+        self.topology.apply(change)
+        self.port.send(TOPOLOGY, change)
 
     def _theta(self, chain: DHChain) -> list[float]:
         return [self.angles[m] for m in chain.module_ids]
@@ -686,8 +696,7 @@ class Dock:
             yield
         # Latched: stop pressing, and the robot has one more connection.
         self._hold(self.chains[self.moving].module_ids)
-        for a, b in (((self.moving, 1), (self.target, 1)), ((self.target, 1), (self.moving, 1))):
-            self.topology.report(Contact(a, b, self.orientation))
+        self._change_topology((self.moving, 1), (self.target, 1), joined=True)
         self._end(pb.METHOD_LATCHING)
 
     def _confirmed(self) -> bool:
@@ -720,8 +729,7 @@ class Dock:
         if undock:
             t_m, _ = self._poses()
             yield from self._move_face(t_m @ transform((-BACK_OFF_M, 0.0, 0.0)), required=False)
-            for f in faces:
-                self.topology.forget(f)
+            self._change_topology((self.moving, 1), (self.target, 1), joined=False)
         else:
             # The released chain now hangs off the moving chain: one longer arm,
             # whose new tip (the released plate) backs away from its frame.
@@ -737,6 +745,7 @@ class Dock:
             targets.update(zip(target.module_ids,
                                (float(t) for t in DHChain.reverse_angles(result.theta[n_m:]))))
             yield from self._move(targets)
+            self._change_topology(face, (0, 0), joined=False)
         for f in faces:
             self._latch(f, pb.LATCH_ACTION_CLOSE)
         self._end(pb.METHOD_RELEASE)

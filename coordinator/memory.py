@@ -2,8 +2,8 @@
 
 Nothing may live only in the coordinator's memory (a SIGKILL loses it). The
 module next in line (the deputy: the one the election rule would pick if the
-coordinator went) listens to the joint states, latch reports and phase
-reports on the bus, as any CAN node could; when it is elected, its new
+coordinator went) listens to the joint states, latch reports, phase
+reports and topology changes on the bus (``REMEMBERED``), as any CAN node could; when it is elected, its new
 coordinator role starts from that memory and from the sensors. A dead
 module's last reported angle is where its brake holds it.
 """
@@ -12,15 +12,20 @@ from __future__ import annotations
 
 from google.protobuf.message import Message
 
-from bus.catalogue import JOINT_STATE, LATCH_REPORT, PHASE, Topic
+from bus.catalogue import JOINT_STATE, LATCH_REPORT, PHASE, TOPOLOGY, Topic
 from bus.proto import polybot_pb2 as pb
+
+REMEMBERED: tuple[Topic, ...] = (JOINT_STATE, LATCH_REPORT, PHASE, TOPOLOGY)
 
 
 class BusMemory:
+    """The last joint angle, latch state and phase report seen, and every topology change."""
+
     def __init__(self) -> None:
         self.angles: dict[int, float] = {}
         self.latches: dict[tuple[int, int], int] = {}
         self.phase: pb.PhaseReport | None = None
+        self.topology_changes: list[pb.TopologyChange] = []
 
     def observe(self, messages: list[tuple[Topic, Message]]) -> None:
         for topic, msg in messages:
@@ -30,6 +35,8 @@ class BusMemory:
                 self.latches[(msg.header.src, msg.face)] = msg.state
             elif topic is PHASE:
                 self.phase = msg
+            elif topic is TOPOLOGY:
+                self.topology_changes.append(msg)
 
     def resume_phase(self) -> int | None:
         """The docking phase the robot was in (None: it had not started, or it ended)."""

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Any
 
 Face = tuple[int, int]   # (module id, face: 0 = A, 1 = B)
 
@@ -43,6 +44,22 @@ class Topology:
     def forget(self, face: Face) -> None:
         """A face no longer touches anything (released)."""
         self._reports.pop(face, None)
+
+    def join(self, a: Face, b: Face, orientation: int) -> None:
+        """Both faces of a connection made by docking (as if each had reported it)."""
+        self.report(Contact(a, b, orientation))
+        self.report(Contact(b, a, orientation))
+
+    def apply(self, change: Any) -> None:
+        """Apply a ``TopologyChange`` (joined or released); a frame (module 0) is not part of it."""
+        a, b = (change.module_a, change.face_a), (change.module_b, change.face_b)
+        if not change.module_b:
+            return
+        if change.joined:
+            self.join(a, b, change.orientation)
+        else:
+            self.forget(a)
+            self.forget(b)
 
     def connections(self, confirmed_only: bool = True) -> list[Contact]:
         """Every connection once, from its lower face; confirmed by both faces if asked."""

@@ -17,7 +17,9 @@ from deploy.progress import Progress
 
 TRANSPORTS = ("local", "zenoh")
 PHASE_BOUNDS = {"long_range": "lateral <= 30 mm, roll <= 20°, pitch and yaw <= 40°, gap in the IR band",
-                "medium_range": "<= 3 mm, <= 8°"}
+                "medium_range": "<= 3 mm, <= 8°",
+                "short_range": "pins capture <= 3 mm, <= 8°",
+                "latch": "seated and latched"}
 MODES = ("lockstep", "realtime")
 
 
@@ -92,6 +94,8 @@ def _print_result(s: dict) -> None:
                    f"{e['roll_deg']:.1f}°, pitch {e['pitch_deg']:.1f}°, yaw {e['yaw_deg']:.1f}°"
                    if e else "-")
             bound = PHASE_BOUNDS.get(ph["name"], "")
+            if ph.get("released_mm") is not None:
+                err = f"released plate {ph['released_mm']:.1f} mm from where it was held"
             end = f"{ph['end_s']:.2f}" if ph.get("end_s") is not None else "-"
             print(f"{ph['name']:<13} {ph['method']:<19} {ph['start_s']:>7.2f} {end:>7}  {err}"
                   + (f"  (paper: {bound})" if bound else ""))

@@ -13,8 +13,10 @@ import threading
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from bus.catalogue import (ELECTION, FACE_CONTACT, JOINT_COMMAND, MISSION, PHASE, SIM_CONTROL,
-                           SIM_STATUS, TRUTH, liveliness_key)
+                           SIM_STATUS, TOPOLOGY, TRUTH, liveliness_key)
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
 from coordinator.docking import REASONS
@@ -84,6 +86,9 @@ class Supervisor:
         self.topology = Topology(scenario.module_ids)
         node.subscribe(FACE_CONTACT, lambda m, k: self.topology.report(Contact(
             (m.header.src, m.face), (m.peer_module, m.peer_face), m.orientation)))
+        # What the coordinator says it joined and released (G2 has no face contacts).
+        self.changes: list[pb.TopologyChange] = []
+        node.subscribe(TOPOLOGY, lambda m, k: self.changes.append(m))
         node.subscribe(SIM_STATUS, self._on_status)
         node.subscribe(TRUTH, self._on_truth)
         self.token = node.token(liveliness_key(scenario.robot, "supervisor", 0))
@@ -161,12 +166,35 @@ class Supervisor:
                 "roll_deg": round(math.degrees(abs(e.roll_rad)), 3),
                 "pitch_deg": round(pitch, 3), "yaw_deg": round(yaw, 3), "orientation": k}
 
+    def released_mm(self, truth: pb.Truth) -> float | None:
+        """How far the released plate ended from where it was held: its peer or its frame."""
+        task = self.scenario.task
+        if task.release is None:
+            return None
+        poses = {(p.module_id, p.face): p for p in truth.plates}
+        dock = ((task.moving, 1), (task.target, 1))
+        if task.release in dock:
+            a, b = (poses.get(f) for f in dock)
+            if a is None or b is None:
+                return None
+            held_at = np.array([b.px, b.py, b.pz])
+        else:
+            a = poses.get(task.release)
+            chain = next((c for c in self.scenario.chains
+                          if c.segments[0].module_id == task.release[0]), None)
+            if a is None or chain is None:
+                return None
+            held_at = np.asarray(chain.base_position, dtype=float)
+        return round(float(np.linalg.norm(np.array([a.px, a.py, a.pz]) - held_at)) * 1000, 2)
+
     def _on_truth(self, msg: pb.Truth, key: str) -> None:
         self.last_truth = msg
         stamp = msg.header.stamp_ns / 1e9
         for phase in self.phases:
             if phase["end_s"] is not None and phase["end_error"] is None and stamp >= phase["end_s"]:
                 phase["end_error"] = self.end_error(msg)
+                if phase["name"] == "release":
+                    phase["released_mm"] = self.released_mm(msg)
         # Truth is the physics server's heartbeat: everything the robot sent
         # before it has reached this supervisor (one router, FIFO links), so
         # any stop request it caused is already out. Say so.
@@ -273,13 +301,11 @@ class Supervisor:
     def topology_fields(self) -> dict[str, Any]:
         """The topology the robot reported, against the truth (brief, section 8).
 
-        G3 modules discover it by face-to-face IR; G2 cannot (its recessed IR
-        parts see nothing at contact), so a G2 robot's topology is the
-        configuration it was flashed with and is not checked here.
+        G3 modules discover it by face-to-face IR. G2 cannot (its recessed IR
+        parts see nothing at contact): a G2 robot's topology is the
+        configuration it was flashed with, changed by every connection its
+        coordinator reported joined or released (``TopologyChange``).
         """
-        if self.scenario.generation.name != "G3":
-            return {"source": "configuration", "connections": [], "matches_truth": None}
-
         def key(a: tuple[int, int], b: tuple[int, int], k: int) -> tuple:
             return (min(a, b), max(a, b), k)
 
@@ -287,11 +313,19 @@ class Supervisor:
         if self.last_truth is not None:
             truth |= {key((c.module_a, c.face_a), (c.module_b, c.face_b), c.orientation)
                       for c in self.last_truth.connections if c.held and c.module_b}
-        found = {key(c.face, c.peer, c.orientation) for c in self.topology.connections()}
-        return {"source": "face_contacts",
+        if self.scenario.generation.name == "G3":
+            source, topology = "face_contacts", self.topology
+        else:
+            source, topology = "configuration_and_coordinator", Topology(self.scenario.module_ids)
+            for a, b, k in bolted_pairs(self.scenario):
+                topology.join(a, b, k)
+            for change in self.changes:
+                topology.apply(change)
+        found = {key(c.face, c.peer, c.orientation) for c in topology.connections()}
+        return {"source": source,
                 "connections": [{"face": list(a), "peer": list(b), "orientation": k}
                                 for a, b, k in sorted(found)],
-                "chains": [[list(e) for e in self.topology.chain_from(c.segments[0].module_id)]
+                "chains": [[list(e) for e in topology.chain_from(c.segments[0].module_id)]
                            for c in self.scenario.chains],
                 "matches_truth": found == truth}
 

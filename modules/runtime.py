@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import logging
 
-from bus.catalogue import (ELECTION, JOINT_COMMAND, JOINT_STATE, LATCH_COMMAND, LATCH_REPORT,
-                           PHASE, SENSE, SIM_STATUS, SLOT_ASSIGN, SLOT_SYNC, liveliness_key)
+from bus.catalogue import (ELECTION, JOINT_COMMAND, LATCH_COMMAND, SENSE, SIM_STATUS, SLOT_ASSIGN,
+                           SLOT_SYNC, liveliness_key)
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
 from coordinator.election import Election, Elector
-from coordinator.memory import BusMemory
+from coordinator.memory import REMEMBERED, BusMemory
 from coordinator.role import CoordinatorRole
 from modules.config import ModuleConfig
 from modules.emulated import EmulatedSegment
@@ -107,7 +107,7 @@ class ModuleRuntime:
         else:
             self.coordinator = None
             if CoordinatorRole.deputy(term.leader, self.elector.live) == self.module_id:
-                for topic in (JOINT_STATE, LATCH_REPORT, PHASE):
+                for topic in REMEMBERED:
                     self.port.listen(topic)
 
     def _plan_ir(self, period_ns: int) -> None:

@@ -38,8 +38,9 @@ IR_MESSAGE_LATERAL_M = 0.010
 IR_MESSAGE_TILT_RAD = math.radians(20)
 # Pins in their chamfers guide the plates: a spring-damper toward the seated
 # pose, across the plate and in rotation (assumed: 1 mm off pulls with 2 N).
-GUIDE_N_PER_M, GUIDE_N_S_PER_M = 2000.0, 20.0
-GUIDE_NM_PER_RAD, GUIDE_NM_S_PER_RAD = 2.0, 0.05
+# Seated pins are in their holes and hold the plates in line much harder
+# (assumed: 1 mm off pushes back with 20 N, steel pins in a plastic plate).
+GUIDE = {"chamfer": (2000.0, 20.0, 2.0, 0.05), "seated": (20000.0, 100.0, 20.0, 0.2)}
 _IN_CHAMFERS = (PinState.ENTERING, PinState.JAMMED, PinState.SEATED)
 _PINS = 0x9175
 
@@ -82,7 +83,7 @@ class ConnectorBank:
                 self.mounts[plate] = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_EQUALITY,
                                                        mount_weld_name(chain))
                 self.latches[plate].hold_pins()
-        self.guided: list[tuple[_Pair, int]] = []
+        self.guided: list[tuple[_Pair, int, PinState]] = []
         self._guide_prev: dict[int, np.ndarray] = {}
         self._pushed: set[int] = set()
         self.bolted: dict[Plate, Plate] = {}
@@ -105,7 +106,7 @@ class ConnectorBank:
     def step(self, stamp_s: float) -> None:
         """One control tick, after the physics steps: pins, latches, welds."""
         stepped: set[Plate] = set()
-        guided: list[tuple[_Pair, int]] = []
+        guided: list[tuple[_Pair, int, PinState]] = []
         errors = {}
         reach = self.capture.params.pin_length_m + NEAR_LATERAL_M
         for pair in self.pairs:
@@ -128,7 +129,7 @@ class ConnectorBank:
             st = c.step(self.dt, e, force, (self.currents[pair.a], self.currents[pair.b]))
             stepped.update((pair.a, pair.b))
             if st.pins in _IN_CHAMFERS and not st.held:
-                guided.append((pair, st.orientation))
+                guided.append((pair, st.orientation, st.pins))
             if st.latched_now:
                 self.welds.activate(pair.weld, orientation=st.orientation)
                 log.info("%.2f s: plate %s latched to %s (orientation %d)", stamp_s, pair.a,
@@ -159,7 +160,8 @@ class ConnectorBank:
         for body in self._pushed:
             self.data.xfrc_applied[body] = 0.0
         self._pushed.clear()
-        for pair, k in self.guided:
+        for pair, k, pins in self.guided:
+            k_lin, c_lin, k_rot, c_rot = GUIDE["seated" if pins is PinState.SEATED else "chamfer"]
             sa, sb = self.index.plate_sites[pair.a], self.index.plate_sites[pair.b]
             pa, pb_ = self.data.site_xpos[sa], self.data.site_xpos[sb]
             ra = self.data.site_xmat[sa].reshape(3, 3)
@@ -174,8 +176,8 @@ class ConnectorBank:
             prev = self._guide_prev.get(id(pair), state)
             rate = (state - prev) / dt
             self._guide_prev[id(pair)] = state
-            force = -GUIDE_N_PER_M * lateral - GUIDE_N_S_PER_M * rate[:3]
-            torque = GUIDE_NM_PER_RAD * angle_axis + GUIDE_NM_S_PER_RAD * rate[3:]
+            force = -k_lin * lateral - c_lin * rate[:3]
+            torque = k_rot * angle_axis + c_rot * rate[3:]
             for site, sign in ((sb, 1.0), (sa, -1.0)):
                 body = int(self.model.site_bodyid[site])
                 arm = self.data.site_xpos[site] - self.data.xipos[body]

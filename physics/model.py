@@ -29,6 +29,11 @@ JOINT_DAMPING = 0.5    # N m s/rad: gearbox friction and motor back-EMF (assumed
 SERVO_KP = 40.0        # N m/rad: the motor drive board's position loop (assumed)
 SERVO_KV = 3.0         # N m s/rad
 ALL_GROUPS = 0x7FFFFFFF
+# The shell is rounded by the hinge so that, bent to the joint limit, one half
+# never reaches past the other half's plate (a box the full width across
+# would: at 90 degrees its side stands W/2 = 35 mm out, the plate only L/2 =
+# 30 mm on G2). Collision shells are this much inside the plate plane.
+SHELL_CLEARANCE_M = 0.003
 
 
 def rpy_quat(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -163,6 +168,7 @@ def _chain_xml(chain: Chain, slops: list, L: float, W: float, H: float, P: float
     roll, pitch, yaw = (math.radians(v) for v in chain.base_rpy_deg)
     quat = rpy_quat(roll, pitch, yaw)
     shell = "shell_g2" if W > 0.06 else "shell_g3"
+    across = min(W, L - 2 * SHELL_CLEARANCE_M)
     # The fixed frame the chain's first plate is bolted to.
     frame = (f'<body name="{chain.name}_frame" pos="{_fmt(chain.base_position)}" '
              f'quat="{_fmt(quat)}"><geom type="box" size="{L / 4} {P / 2} {P / 2}" '
@@ -205,7 +211,7 @@ def _chain_xml(chain: Chain, slops: list, L: float, W: float, H: float, P: float
             f'<body name="m{m}_a" pos="{pos}" quat="{q}">{free}'
             f'<inertial pos="{L / 4} 0 0" mass="{half_mass}" '
             f'diaginertia="{_box_inertia(half_mass, L / 2, W, H)}"/>'
-            f'<geom type="box" size="{L / 4 - t / 2} {W / 2} {H / 2}" pos="{L / 4 + t / 2} 0 0" '
+            f'<geom type="box" size="{L / 4 - t / 2} {across / 2} {H / 2}" pos="{L / 4 + t / 2} 0 0" '
             f'material="{shell}" {contact}/>'
             f'<geom name="m{m}_plate_a_geom" type="box" size="{t / 2} {P / 2} {P / 2}" '
             f'pos="{t / 2} 0 0" material="plate" {contact}/>'
@@ -215,7 +221,7 @@ def _chain_xml(chain: Chain, slops: list, L: float, W: float, H: float, P: float
             f'<joint name="m{m}_hinge" type="hinge" axis="0 0 1" range="{-limit:.6f} {limit:.6f}"/>'
             f'<inertial pos="{L / 4} 0 0" mass="{half_mass}" '
             f'diaginertia="{_box_inertia(half_mass, L / 2, W, H)}"/>'
-            f'<geom type="box" size="{L / 4 - t / 2} {W / 2} {H / 2}" pos="{L / 4 - t / 2} 0 0" '
+            f'<geom type="box" size="{L / 4 - t / 2} {across / 2} {H / 2}" pos="{L / 4 - t / 2} 0 0" '
             f'material="{shell}" {contact}/>'
             f'<geom name="m{m}_plate_b_geom" type="box" size="{t / 2} {P / 2} {P / 2}" '
             f'pos="{L / 2 - t / 2} 0 0" material="plate" {contact}/>'

@@ -258,8 +258,10 @@ def _physical_range(topic: Topic, name: str) -> tuple[float, float]:
         return 0, 4    # an IR sample set of 16 values takes 4 frames
     if name in ("cycle", "slot"):
         return 0, 15   # wrapping counters: enough to pair sets and name a slot
-    if name == "face":
+    if name in ("face", "face_a", "face_b"):
         return 0, 1    # plate A or B
+    if name == "orientation":
+        return 0, 3    # quarter turns
     if name == "n_detectors":
         return 0, 4
     if name == "values":

@@ -7,6 +7,7 @@ import os
 import re
 import signal
 import subprocess
+import threading
 import time
 from pathlib import Path
 
@@ -15,7 +16,7 @@ import pytest
 from google.protobuf import descriptor_pb2
 from mcap.reader import make_reader
 
-from bus.catalogue import JOINT_COMMAND, SENSE
+from bus.catalogue import JOINT_COMMAND, PHASE, SENSE
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
 from bus.transport import open_transport
@@ -78,6 +79,21 @@ def test_grow_arm_reaches_every_target(grow_run) -> None:
     assert summary["sim_time_s"] > 0 and summary["wall_time_s"] > 0
     assert summary["real_time_factor"] == pytest.approx(summary["sim_time_s"] / summary["wall_time_s"])
     assert "run folder:" in done.stdout and "SUCCESS" in done.stdout
+
+
+def test_grow_arm_docks_latches_and_lifts_the_segment_off_its_frame(grow_run) -> None:
+    """Paper Fig. 7: the six-segment arm docks with the one-segment arm, which then lets go."""
+    _, out = grow_run
+    summary = json.loads((out / "summary.json").read_text())
+    assert [p["name"] for p in summary["phases"]] == ["long_range", "medium_range",
+                                                       "short_range", "latch", "release"]
+    assert all(p["ok"] for p in summary["phases"]), summary["phases"]
+    medium = summary["phases"][1]["end_error"]
+    assert medium["lateral_mm"] <= 3 and max(medium["pitch_deg"], medium["yaw_deg"]) <= 8
+    topology = summary["topology"]
+    assert {"face": [6, 1], "peer": [7, 1], "orientation": 0} in topology["connections"]
+    assert topology["matches_truth"] is True
+    # success also checks the ground truth: latched to 6, and plate [7, 0] off its frame
 
 
 def test_grow_arm_log_carries_protobuf_schemas(grow_run) -> None:
@@ -262,6 +278,56 @@ def test_sigkill_of_the_coordinator_elects_another_and_the_task_goes_on(tmp_path
     assert dead["exit_status"] == -9
 
 
+def test_sigkill_of_the_coordinator_in_medium_range_and_the_docking_completes(
+        tmp_path: Path) -> None:
+    """Issue 4: the new coordinator resumes medium range from the bus and the sensors."""
+    out = tmp_path / "run"
+    scenario = str(TEST_SCENARIOS / "lose_coordinator_docking.toml")
+    proc = subprocess.Popen(polybot_cmd("run", scenario, "--transport", "zenoh", "--out", str(out)),
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    node = None
+    try:
+        endpoint = ""
+        deadline = time.monotonic() + 60
+        assert proc.stderr is not None
+        while time.monotonic() < deadline and not endpoint:
+            m = re.search(r"router at (tcp/127\.0\.0\.1:\d+)", proc.stderr.readline())
+            endpoint = m.group(1) if m else ""
+        assert endpoint, "the launcher never said where its router is"
+        medium = threading.Event()
+        node = Node(open_transport("zenoh", settings=ZenohSettings(mode="client",
+                                                                   connect=(endpoint,))),
+                    "grow_takeover", 99, name="watcher")
+        node.subscribe(PHASE, lambda m, k: medium.set() if (
+            m.phase == pb.MEDIUM_RANGE and m.event == pb.PHASE_STARTED) else None)
+        assert medium.wait(60), "medium range never started"
+        children = psutil.Process(proc.pid).children(recursive=True)
+        coordinator = next(p for p in children if "module-1.json" in " ".join(p.cmdline()))
+        coordinator.kill()
+        node.close()
+        node = None
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if node is not None:
+            node.close()
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert not _wait_gone(children, 1.0)
+    assert proc.returncode == 0, stdout + stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["success"] is True, summary["failure"]
+    assert summary["coordinator"]["elections"] == 2
+    assert summary["mission"]["epoch"] == 2
+    phases = {p["name"]: p for p in summary["phases"]}
+    assert list(phases) == ["long_range", "medium_range", "short_range", "latch"]
+    assert phases["long_range"]["epochs"] == [1]
+    assert phases["medium_range"]["epochs"] == [1, 2], "medium range went on under the new term"
+    assert all(p["ok"] for p in phases.values())
+    err = phases["medium_range"]["end_error"]
+    assert err["lateral_mm"] <= 3 and max(err["pitch_deg"], err["yaw_deg"]) <= 8
+
+
 @pytest.mark.parametrize("name,modules,band", [
     ("g2_long_range_24", 25, (20, 50)),   # paper III-D: 24 modules reach the acquisition region
     ("g3_dock_7_1", 8, (10, 50)),         # paper IV-D: "approximately 30mm apart"
@@ -298,5 +364,6 @@ def test_g3_docks_through_medium_and_short_range_and_latches(tmp_path: Path) -> 
     assert medium["method"] == "centering"
     err = medium["end_error"]
     assert err["lateral_mm"] <= 3 and max(err["roll_deg"], err["pitch_deg"], err["yaw_deg"]) <= 8
+    assert err["translation_mm"] <= 1.5, "issue 4: G3 centering ends within 1.5 mm of docked"
     assert summary["phases"][3]["end_error"]["translation_mm"] < 0.5, "welded at the seated pose"
     assert summary["topology"]["matches_truth"] is True

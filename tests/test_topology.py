@@ -103,12 +103,40 @@ def test_a_wrong_report_does_not_match_the_truth() -> None:
         assert sup.topology_fields()["matches_truth"] is True
 
 
-def test_a_g2_robot_is_given_its_topology_not_asked() -> None:
+def test_a_g2_robot_is_its_configuration_changed_by_what_its_coordinator_joined() -> None:
+    from bus.proto import polybot_pb2 as pb
     from deploy.supervisor import Supervisor
     from physics.scenario import load_scenario
     from tests.conftest import SCENARIOS
 
+    dock = dict(module_a=6, face_a=1, module_b=7, face_b=1, orientation=0)
     with local_nodes(1, "grow") as nodes:
         sup = Supervisor(nodes[0], load_scenario(SCENARIOS / "g2_grow_arm.toml"))
-        assert sup.topology_fields() == {"source": "configuration", "connections": [],
-                                         "matches_truth": None}
+        fields = sup.topology_fields()
+        assert fields["source"] == "configuration_and_coordinator"
+        assert [c["face"] for c in fields["connections"]] == [[m, 1] for m in range(1, 6)]
+        assert fields["matches_truth"] is True
+        # The coordinator says it docked 6 to 7, and the ground truth agrees.
+        sup.changes.append(pb.TopologyChange(epoch=1, joined=True, **dock))
+        sup.last_truth = pb.Truth(connections=[pb.Connection(held=True, **dock)])
+        fields = sup.topology_fields()
+        assert {"face": [6, 1], "peer": [7, 1], "orientation": 0} in fields["connections"]
+        assert fields["chains"][0][-1] == ["segment", 6, 0] and fields["matches_truth"] is True
+        # A plate let go of its frame is no change to the robot's topology.
+        sup.changes.append(pb.TopologyChange(epoch=1, module_a=7, face_a=0, joined=False))
+        assert sup.topology_fields()["matches_truth"] is True
+        # Undocked by the coordinator, but the truth still has the plates latched.
+        sup.changes.append(pb.TopologyChange(epoch=1, joined=False, **dock))
+        assert sup.topology_fields()["matches_truth"] is False
+
+
+def test_a_topology_change_joins_both_faces_and_a_release_forgets_both() -> None:
+    from bus.proto import polybot_pb2 as pb
+
+    topo = Topology(range(1, 4))
+    topo.apply(pb.TopologyChange(module_a=1, face_a=1, module_b=3, face_b=0, orientation=2,
+                                 joined=True))
+    assert topo.connections() == [Contact((1, 1), (3, 0), 2)]
+    assert topo.neighbour((3, 0)) == Contact((3, 0), (1, 1), 2)
+    topo.apply(pb.TopologyChange(module_a=3, face_a=0, module_b=1, face_b=1, joined=False))
+    assert topo.connections() == [] and topo.neighbour((1, 1)) is None
