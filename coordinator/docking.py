@@ -88,11 +88,15 @@ CENTRED_M, CENTRED_RAD = 0.0005, math.radians(1.0)
 CENTRING_GATE_M, CENTRING_GATE_RAD = 0.0003, math.radians(0.3)   # as medium_range's gate
 YAW_PRIOR_COUNTS_PER_DEG = {"G2": 200.0, "G3": 10.0}
 MAX_CLOSE_M = 0.002      # one medium-range move closes the gap by at most this
+BLOCKED_MIN_M, BLOCKED_FRACTION = 0.0002, 0.3   # asked to close this much, moved < 30 %: touching
 IR_GAP_BAND_M = (0.011, 0.030)   # G3 readings measure the gap here (saturated closer in)
 AMBIENT_COUNTS = 60.0    # assumed room ambient for saturation checks (readings are differences)
 LOST_READINGS_S = 0.5    # no fresh IR for this long: stop moving
 GIVE_UP_READINGS_S = 5.0
 MOVE_TOLERANCE_RAD = math.radians(0.25)
+LOADED_TOLERANCE_RAD = math.radians(2.0)   # a joint under gravity stops this short at most
+SAG_PASSES = 2           # moves re-aimed once by what the joints fell short
+SETTLED_RAD, SETTLE_S = math.radians(0.05), 0.5   # no joint moved more than this for this long
 SMALL_SPEED_RAD_S = math.radians(10.0)
 PRESS_M = {"G2": 0.012, "G3": 0.012}    # short range pushes this far past contact
 WIGGLE_M = {"G2": 0.0012, "G3": 0.0008}
@@ -101,6 +105,7 @@ FORWARD_STEP_M = 0.003
 SMA_WAIT_S = 20.0        # the SMA opens in ~10 s (physics/latch.py)
 LATCH_WAIT_S = 10.0      # the spring closes in ~7 s
 SHORT_TRIES = 3
+RELAX_S, RELAX_EVERY_S = 1.0, 0.1   # after latching: hold where the joints are, this often
 BACK_OFF_M = 0.030
 
 # Failure reasons (PhaseReport.reason, MissionStatus.detail when failed).
@@ -137,6 +142,11 @@ class Dock:
         self.config, self.epoch, self.port, self.task = config, epoch, port, task
         self.gen = config.generation
         self.moving, self.target = int(task["moving"]), int(task["target"])
+        # The docking plates: the moving chain's tip B, and the target's B (a
+        # chain tip) or A (a cradled chain's first plate: closing a loop).
+        self.moving_face: Face = (self.moving, 1)
+        self.target_face: Face = (self.target, int(task.get("target_face", 1)))
+        self.faces = [self.moving_face, self.target_face]
         self.planar = bool(task.get("planar", False))
         self.mode = "planar" if self.planar else "pose"
         self.phases = list(task.get("phases", ["long_range"]))
@@ -146,6 +156,10 @@ class Dock:
         self.memory = memory or BusMemory()
         self.angles: dict[int, float] = dict(self.memory.angles)
         self.latches: dict[Face, int] = dict(self.memory.latches)
+        # How far each joint sits from its firmware's target (JointState): a
+        # loaded joint sags short of it (the drive's position loop has no
+        # integral term), so moves are commanded that much further.
+        self.lag: dict[int, float] = {}
         self.contacts: dict[Face, tuple[int, int, int]] = {}
         self.dead: set[int] = set()
         self.chains = {end: self._chain_of(end) for end in (self.moving, self.target)}
@@ -158,6 +172,7 @@ class Dock:
         self.failed = self.ended = False
         self.orientation = 0
         self.gap_bias: float | None = None
+        self.press_from: tuple[np.ndarray, float] = (np.eye(4), 0.0)
         self.topology = self._configured_topology()
         for change in self.memory.topology_changes:     # what an earlier term joined or undid
             self.topology.apply(change)
@@ -204,7 +219,10 @@ class Dock:
         return [self.angles[m] for m in chain.module_ids]
 
     def _poses(self) -> tuple[np.ndarray, np.ndarray]:
+        """World poses of the moving and the target plate, from the sensed angles."""
         mover, target = self.chains[self.moving], self.chains[self.target]
+        if self.target_face[1] == 0:    # a chain's first plate A: its base, facing back
+            return mover.fk(self._theta(mover)), target.base @ transform((0, 0, 0), (0, 0, math.pi))
         return mover.fk(self._theta(mover)), target.fk(self._theta(target))
 
     def _model_offset(self) -> np.ndarray:
@@ -242,16 +260,16 @@ class Dock:
 
     def _start_ir(self) -> None:
         """Give the two docking faces a slot each (paper III-B: "slot one or two")."""
-        for slot, module in enumerate((self.moving, self.target)):
+        for slot, (module, face) in enumerate(self.faces):
             self.port.send(SLOT_ASSIGN, pb.SlotAssign(
-                epoch=self.epoch, target_module=module, face=1, slot=slot, n_slots=2,
+                epoch=self.epoch, target_module=module, face=face, slot=slot, n_slots=2,
                 slot_us=SLOT_US), module=module)
         self.cycle_start = self.now
         self.last_sync = -math.inf
         self._new_assembler()
 
     def _new_assembler(self) -> None:
-        self.ir = ReadingAssembler(self.gen, (self.target, 1), (self.moving, 1), target_slot=1,
+        self.ir = ReadingAssembler(self.gen, self.target_face, self.moving_face, target_slot=1,
                                    moving_slot=0, orientation=self.orientation,
                                    cycle_s=2 * SLOT_US * 1e-6)
 
@@ -275,6 +293,7 @@ class Dock:
         for topic, msg in messages:
             if topic is JOINT_STATE:
                 self.angles[msg.header.src] = msg.angle_rad
+                self.lag[msg.header.src] = msg.target_rad - msg.angle_rad
             elif topic is IR_SAMPLES and self.ir is not None:
                 # Timed on arrival by this module's clock, as every `now` here.
                 self.ir.add(msg, self.port.rx_local_ns(msg) / 1e9)
@@ -321,22 +340,35 @@ class Dock:
     # ------------------------------------------------------------- primitives
     def _move(self, targets: dict[int, float], speed: float | None = None,
               tolerance: float = MOVE_TOLERANCE_RAD, patience_s: float = 2.0) -> Script:
-        """Command ``targets`` and wait until every joint is there (True) or has stopped short."""
+        """Command ``targets``; wait until every joint is there or has stopped.
+
+        True when every joint came within ``tolerance``, or stopped within
+        :data:`LOADED_TOLERANCE_RAD` of its target (a joint under load stops
+        short: the servo's position loop has no integral term); False when
+        one stopped further off or the time ran out.
+        """
         speed = speed or self.speed
         start = self.now
         travel = max((abs(a - self.angles.get(m, a)) for m, a in targets.items()), default=0.0)
         deadline = start + travel / speed + patience_s
         self._command(targets, speed)
+        still_since, last = self.now, dict(self.angles)
         while True:
             yield
             live = {m: a for m, a in targets.items() if m not in self.dead}
-            close = all(abs(self.angles[m] - a) <= tolerance for m, a in live.items())
+            errors = {m: abs(self.angles[m] - a) for m, a in live.items()}
             # Two joint states after the command (10 Hz): the reading is not a stale one.
-            if close and self.now - start >= 0.25:
+            if self.now - start < 0.25:
+                continue
+            if all(e <= tolerance for e in errors.values()):
                 return True
+            if any(abs(self.angles[m] - last.get(m, math.inf)) > SETTLED_RAD for m in live):
+                still_since, last = self.now, dict(self.angles)
+            elif self.now - still_since >= SETTLE_S and self.now - start >= travel / speed:
+                return all(e <= LOADED_TOLERANCE_RAD for e in errors.values())
             if self.now > deadline:
                 log.debug("%.2f s move timed out: errors %s", self.now,
-                          {m: round(math.degrees(self.angles[m] - a), 3) for m, a in live.items()})
+                          {m: round(math.degrees(e), 3) for m, e in errors.items()})
                 return False
 
     def _ik(self, chain: DHChain, goal: np.ndarray, theta: list[float]) -> IKResult:
@@ -350,8 +382,23 @@ class Dock:
         result = self._ik(chain, goal, self._theta(chain))
         if not result.converged and required:
             raise PhaseFailed(1)
-        targets = dict(zip(chain.module_ids, (float(t) for t in result.theta)))
-        return (yield from self._move(targets, speed, tolerance, patience_s))
+        targets = {m: float(t) for m, t in zip(chain.module_ids, result.theta)}
+
+        def clip(a: float) -> float:
+            return max(-LOADED_TOLERANCE_RAD, min(LOADED_TOLERANCE_RAD, a))
+
+        # Aim past the target by what each joint stops short of its command
+        # now (nothing when unloaded); where it ends the load may differ, so
+        # re-aim by what is still missing.
+        pad = {m: clip(self.lag.get(m, 0.0)) for m in targets}
+        for _ in range(SAG_PASSES):
+            reached = yield from self._move({m: t + pad[m] for m, t in targets.items()}, speed,
+                                            tolerance, patience_s)
+            short = {m: t - self.angles[m] for m, t in targets.items() if m not in self.dead}
+            if all(abs(e) <= tolerance for e in short.values()):
+                break
+            pad = {m: clip(pad[m] + short.get(m, 0.0)) for m in targets}
+        return reached
 
     def _begin(self, phase: int, method: int = 0) -> None:
         self.phase = phase
@@ -466,12 +513,13 @@ class Dock:
         self._new_assembler()
         if self.gen == "G2" and self._wants("short_range"):
             # "The two latches are opened" (paper III-D): the SMA needs ~10 s; start now.
-            for face in ((self.moving, 1), (self.target, 1)):
+            for face in self.faces:
                 self._latch(face, pb.LATCH_ACTION_OPEN)
         end_gap = MEDIUM_END_GAP_M[self.gen]
         last: mr.OffsetEstimate | None = None
         used = method_id
         since = self.now
+        asked_close, model_gap = 0.0, math.inf
         for _ in range(MEDIUM_MAX_STEPS):
             readings = yield from self._readings(since)
             model = self._model_offset()
@@ -496,12 +544,18 @@ class Dock:
                 step = self._centering_step(readings, model, end_gap)
                 used = pb.METHOD_CENTERING
             p, delta, done = step
+            if asked_close < -BLOCKED_MIN_M and model[0] - model_gap > BLOCKED_FRACTION * asked_close:
+                # The last step asked to close in and the face barely moved: the
+                # plates touch (an edge, when tilted). Short range takes it from here.
+                log.debug("%.2f s medium: blocked at model gap %.2f mm", self.now, model[0] * 1e3)
+                done = True
             log.debug("%.2f s medium %s: model %s est %s delta %s done %s", self.now, chosen,
                       _mm_deg(model), _mm_deg(p), _mm_deg(delta), done)
             if done:
                 self._hold(self.chains[self.moving].module_ids)
                 self._end(used)
                 return
+            asked_close, model_gap = float(delta[0]), float(model[0])
             t_o = invert(o.offset_transform(p)) @ o.offset_transform(p + delta)
             t_m, _ = self._poses()
             yield from self._move_face(t_m @ t_o, speed=SMALL_SPEED_RAD_S, patience_s=0.6,
@@ -551,7 +605,8 @@ class Dock:
             dx = -st.dE_dx / st.d2E_dx2 * 1e-3
         else:
             dx = -0.002                 # past the curves' peak (G2 ~36 mm): close in
-        dx = max(dx * max(0.0, 1.0 - off), end_gap - gap)
+        # Close in while centred, more slowly the further off centre the step says.
+        dx = max(dx / (1.0 + off * off), end_gap - gap)
         dx = max(-MAX_CLOSE_M, min(MAX_CLOSE_M, dx))
         delta = d * st.step_scale
         delta[0] = dx
@@ -615,7 +670,7 @@ class Dock:
     # ------------------------------------------------------------- short range
     def _latched(self) -> bool:
         return any(self.latches.get(f) == pb.LATCH_LATCHED
-                   for f in ((self.moving, 1), (self.target, 1)))
+                   for f in self.faces)
 
     def _wait_latches(self, state: int, faces: list[Face], timeout: float) -> Script:
         start = self.now
@@ -634,10 +689,9 @@ class Dock:
         moves.append((0, 0, 0, 0, 0, 0))
         return [transform(m[:3], m[3:]) for m in moves]
 
-    def _press(self) -> Script:
-        """Forward along the face normal past contact, then wiggle while pressing."""
-        gap = max(0.0, float(self._model_offset()[0]))
-        t_m, _ = self._poses()
+    def _press(self, t_m: np.ndarray, gap: float) -> Script:
+        """From pose ``t_m``, ``gap`` from contact: forward along the face normal past
+        contact, then wiggle while pressing."""
         travel = gap + PRESS_M[self.gen]
         # In short straight steps: one long joint-space move would swing the
         # face off the line between the plates.
@@ -654,17 +708,22 @@ class Dock:
 
     def _short_range(self) -> Script:
         self._begin(pb.SHORT_RANGE, pb.METHOD_WIGGLE)
-        faces = [(self.moving, 1), (self.target, 1)]
+        faces = self.faces
+        # Every press starts from where medium range left the face: a press
+        # that went wrong (an edge caught, the plate turned) is not built on.
+        self.press_from = self._poses()[0], max(0.0, float(self._model_offset()[0]))
         if self.gen == "G2":
             for face in faces:
                 self._latch(face, pb.LATCH_ACTION_OPEN)
             if not (yield from self._wait_latches(pb.LATCH_OPEN, faces, SMA_WAIT_S)):
                 raise PhaseFailed(6)
-            yield from self._press()
+            yield from self._press(*self.press_from)
             self._end(pb.METHOD_WIGGLE)
             return
-        for _ in range(SHORT_TRIES):
-            yield from self._press()
+        for attempt in range(SHORT_TRIES):
+            if attempt:
+                yield from self._move_face(self.press_from[0], required=False)
+            yield from self._press(*self.press_from)
             if self._latched():
                 self._end(pb.METHOD_WIGGLE)
                 return
@@ -673,7 +732,7 @@ class Dock:
     # ------------------------------------------------------------------ latch
     def _latch_phase(self) -> Script:
         self._begin(pb.LATCH, pb.METHOD_LATCHING)
-        faces = [(self.moving, 1), (self.target, 1)]
+        faces = self.faces
         if self.gen == "G2":
             for _ in range(SHORT_TRIES):
                 for face in faces:
@@ -688,15 +747,25 @@ class Dock:
                     self._latch(face, pb.LATCH_ACTION_OPEN)
                 if not (yield from self._wait_latches(pb.LATCH_OPEN, faces, SMA_WAIT_S)):
                     raise PhaseFailed(6)
-                yield from self._press()
+                yield from self._move_face(self.press_from[0], required=False)
+                yield from self._press(*self.press_from)
         start = self.now
         while not self._confirmed():
             if self.now - start > 3.0:
                 raise PhaseFailed(7 if not self._latched() else 8)
             yield
-        # Latched: stop pressing, and the robot has one more connection.
+        # Latched: stop pressing, then give way to the latch for a moment (hold
+        # where the joints are, again and again) so that the joints settle
+        # where the closed chain puts them rather than fight it. The robot has
+        # one more connection.
+        start = next_hold = self.now
+        while self.now - start < RELAX_S:
+            if self.now >= next_hold:
+                self._hold(self.chains[self.moving].module_ids)
+                next_hold += RELAX_EVERY_S
+            yield
         self._hold(self.chains[self.moving].module_ids)
-        self._change_topology((self.moving, 1), (self.target, 1), joined=True)
+        self._change_topology(self.moving_face, self.target_face, joined=True)
         self._end(pb.METHOD_LATCHING)
 
     def _confirmed(self) -> bool:
@@ -709,7 +778,7 @@ class Dock:
             # G2's recessed parts are blind at contact: docked plates read nothing.
             return bool(peak) and max(peak.values()) < IR_SEEN_COUNTS
         # G3: docked plates see each other at full strength, and say who they are.
-        peer = self.contacts.get((self.moving, 1))
+        peer = self.contacts.get(self.moving_face)
         return (bool(peak) and min(peak.values()) >= DOCKED_COUNTS
                 and (peer is None or peer[0] == self.target))
 
@@ -717,11 +786,11 @@ class Dock:
     def _release(self) -> Script:
         self._begin(pb.RELEASE, pb.METHOD_RELEASE)
         face = tuple(self.task["release"])
-        undock = face in ((self.moving, 1), (self.target, 1))
-        if undock and self.topology.would_split((self.moving, 1)) \
+        undock = face in self.faces
+        if undock and self.topology.would_split(self.moving_face) \
                 and not self.task.get("allow_split", False):
             raise PhaseFailed(9)
-        faces = [(self.moving, 1), (self.target, 1)] if undock else [face]
+        faces = list(self.faces) if undock else [face]
         for f in faces:
             self._latch(f, pb.LATCH_ACTION_OPEN)
         if not (yield from self._wait_latches(pb.LATCH_OPEN, faces, SMA_WAIT_S)):
@@ -729,7 +798,7 @@ class Dock:
         if undock:
             t_m, _ = self._poses()
             yield from self._move_face(t_m @ transform((-BACK_OFF_M, 0.0, 0.0)), required=False)
-            self._change_topology((self.moving, 1), (self.target, 1), joined=False)
+            self._change_topology(self.moving_face, self.target_face, joined=False)
         else:
             # The released chain now hangs off the moving chain: one longer arm,
             # whose new tip (the released plate) backs away from its frame.

@@ -24,6 +24,7 @@ from coordinator.kinematics import face_offset, mated_pose, nearest_orientation
 from coordinator.topology import Contact, Topology
 from deploy.progress import Progress
 from physics.latch import PlatePose, matrix_from_quat, mating_error
+from physics.model import frame_pose
 from physics.plates import bolted_pairs
 from physics.scenario import Scenario
 
@@ -150,13 +151,14 @@ class Supervisor:
         """The moving face's offset from its mated pose on the target face (brief, section 8)."""
         task = self.scenario.task
         poses = {(p.module_id, p.face): p for p in truth.plates}
-        if (task.moving, 1) not in poses or (task.target, 1) not in poses:
+        moving_face, target_face = task.docking_faces
+        if moving_face not in poses or target_face not in poses:
             return None
 
         def pose(p: pb.PlatePose) -> PlatePose:
             return PlatePose.of((p.px, p.py, p.pz), matrix_from_quat((p.qw, p.qx, p.qy, p.qz)))
 
-        moving, target = pose(poses[(task.moving, 1)]), pose(poses[(task.target, 1)])
+        moving, target = pose(poses[moving_face]), pose(poses[target_face])
         e = mating_error(target, moving)
         k = nearest_orientation(moving.transform(), target.transform())
         off = face_offset(moving.transform(), mated_pose(target.transform(), k))
@@ -172,7 +174,7 @@ class Supervisor:
         if task.release is None:
             return None
         poses = {(p.module_id, p.face): p for p in truth.plates}
-        dock = ((task.moving, 1), (task.target, 1))
+        dock = task.docking_faces
         if task.release in dock:
             a, b = (poses.get(f) for f in dock)
             if a is None or b is None:
@@ -184,7 +186,7 @@ class Supervisor:
                           if c.segments[0].module_id == task.release[0]), None)
             if a is None or chain is None:
                 return None
-            held_at = np.asarray(chain.base_position, dtype=float)
+            held_at = frame_pose(chain)[0]
         return round(float(np.linalg.norm(np.array([a.px, a.py, a.pz]) - held_at)) * 1000, 2)
 
     def _on_truth(self, msg: pb.Truth, key: str) -> None:
@@ -274,7 +276,7 @@ class Supervisor:
                 for c in self.last_truth.connections if c.held and c.module_b}
         mounted = {(c.module_a, c.face_a) for c in self.last_truth.connections
                    if c.held and not c.module_b}
-        dock = frozenset(((task.moving, 1), (task.target, 1)))
+        dock = frozenset(task.docking_faces)
         undock = task.release in dock
         if "latch" in task.phases and (dock in held) == undock:
             return Evaluation(False, "ground truth: the docking faces are "

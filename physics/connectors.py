@@ -41,6 +41,9 @@ IR_MESSAGE_TILT_RAD = math.radians(20)
 # Seated pins are in their holes and hold the plates in line much harder
 # (assumed: 1 mm off pushes back with 20 N, steel pins in a plastic plate).
 GUIDE = {"chamfer": (2000.0, 20.0, 2.0, 0.05), "seated": (20000.0, 100.0, 20.0, 0.2)}
+# Pressed into the chamfers, the pins turn the press into a push toward
+# seated: at the capture edge (3 mm, 8 degrees) as hard as the press itself.
+PRESS_LEVER_M = 0.02            # pins about 20 mm off the plate's centre (assumed)
 _IN_CHAMFERS = (PinState.ENTERING, PinState.JAMMED, PinState.SEATED)
 _PINS = 0x9175
 
@@ -83,7 +86,7 @@ class ConnectorBank:
                 self.mounts[plate] = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_EQUALITY,
                                                        mount_weld_name(chain))
                 self.latches[plate].hold_pins()
-        self.guided: list[tuple[_Pair, int, PinState]] = []
+        self.guided: list[tuple[_Pair, int, PinState, float]] = []
         self._guide_prev: dict[int, np.ndarray] = {}
         self._pushed: set[int] = set()
         self.bolted: dict[Plate, Plate] = {}
@@ -106,7 +109,7 @@ class ConnectorBank:
     def step(self, stamp_s: float) -> None:
         """One control tick, after the physics steps: pins, latches, welds."""
         stepped: set[Plate] = set()
-        guided: list[tuple[_Pair, int, PinState]] = []
+        guided: list[tuple[_Pair, int, PinState, float]] = []
         errors = {}
         reach = self.capture.params.pin_length_m + NEAR_LATERAL_M
         for pair in self.pairs:
@@ -129,7 +132,7 @@ class ConnectorBank:
             st = c.step(self.dt, e, force, (self.currents[pair.a], self.currents[pair.b]))
             stepped.update((pair.a, pair.b))
             if st.pins in _IN_CHAMFERS and not st.held:
-                guided.append((pair, st.orientation, st.pins))
+                guided.append((pair, st.orientation, st.pins, force))
             if st.latched_now:
                 self.welds.activate(pair.weld, orientation=st.orientation)
                 log.info("%.2f s: plate %s latched to %s (orientation %d)", stamp_s, pair.a,
@@ -160,8 +163,12 @@ class ConnectorBank:
         for body in self._pushed:
             self.data.xfrc_applied[body] = 0.0
         self._pushed.clear()
-        for pair, k, pins in self.guided:
+        p = self.capture.params
+        for pair, k, pins, press in self.guided:
             k_lin, c_lin, k_rot, c_rot = GUIDE["seated" if pins is PinState.SEATED else "chamfer"]
+            if pins is not PinState.SEATED:
+                k_lin += press / p.max_lateral_m
+                k_rot += press * PRESS_LEVER_M / p.max_rotation_rad
             sa, sb = self.index.plate_sites[pair.a], self.index.plate_sites[pair.b]
             pa, pb_ = self.data.site_xpos[sa], self.data.site_xpos[sb]
             ra = self.data.site_xmat[sa].reshape(3, 3)

@@ -252,6 +252,11 @@ class CaptureParams:
     release_gap_m: float = 0.003
     """Separation beyond which seated, unlatched pins are no longer home and a
     connection counts as released (assumed: "a few mm")."""
+    plate_half_m: float = 0.0225
+    """Half a plate's side (G3 45 mm; G2's 50 mm plates a little more): a
+    tilted plate touches first at its edge, its centre still this times
+    sin(tilt) away, and pins pressed in there are guided home by their
+    chamfers (within the tolerance)."""
     seat_force_n: float = 2.0
     """Plate-to-plate normal force needed to slide the pins home through the
     chamfer and an open latch (assumed; friction only)."""
@@ -407,7 +412,8 @@ class PinSet:
             self._travel = 0.0
             return self.state
         tol = self.capture.in_tolerance(error)
-        pressed = (normal_force_n >= p.seat_force_n and error.gap_m <= p.seat_gap_m and passage)
+        touching = p.seat_gap_m + p.plate_half_m * math.sin(error.tilt_rad)
+        pressed = normal_force_n >= p.seat_force_n and error.gap_m <= touching and passage
         if error.gap_m > p.pin_length_m:
             self.state = PinState.APART
         elif self.state is PinState.SEATED:

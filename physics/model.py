@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from physics.latch import matrix_from_quat
 from physics.plates import candidate_pairs, plate_body, plate_site
 from physics.scenario import Chain, Scenario
 from physics.variation import connection_slop
@@ -163,16 +164,28 @@ def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
                      w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
 
 
+def frame_pose(chain: Chain) -> tuple[np.ndarray, np.ndarray]:
+    """Where a chain's frame really is: (position, quaternion w x y z), the declared base
+    moved by the chain's frame error (expressed in the declared base's axes)."""
+    declared = rpy_quat(*(math.radians(v) for v in chain.base_rpy_deg))
+    err_q = rpy_quat(*(math.radians(v) for v in chain.frame_error_rpy_deg))
+    position = (np.asarray(chain.base_position)
+                + matrix_from_quat(declared) @ np.asarray(chain.frame_error_position))
+    return position, _quat_mul(declared, err_q)
+
+
 def _chain_xml(chain: Chain, slops: list, L: float, W: float, H: float, P: float, t: float,
                half_mass: float, limit: float, contact: str) -> str:
-    roll, pitch, yaw = (math.radians(v) for v in chain.base_rpy_deg)
-    quat = rpy_quat(roll, pitch, yaw)
+    base_position, quat = frame_pose(chain)
     shell = "shell_g2" if W > 0.06 else "shell_g3"
     across = min(W, L - 2 * SHELL_CLEARANCE_M)
-    # The fixed frame the chain's first plate is bolted to.
-    frame = (f'<body name="{chain.name}_frame" pos="{_fmt(chain.base_position)}" '
-             f'quat="{_fmt(quat)}"><geom type="box" size="{L / 4} {P / 2} {P / 2}" '
-             f'pos="{-L / 4 - t} 0 0" material="frame" {contact}/>')
+    if chain.mount == "cradle":
+        # A cradle under the first half leaves its plate A free to dock (a loop).
+        holder = f'size="{L / 4 - t} {P / 2} 0.004" pos="{L / 4} 0 {-H / 2 - 0.004}"'
+    else:   # the first plate bolted (or latched) against the frame
+        holder = f'size="{L / 4} {P / 2} {P / 2}" pos="{-L / 4 - t} 0 0"'
+    frame = (f'<body name="{chain.name}_frame" pos="{_fmt(base_position)}" '
+             f'quat="{_fmt(quat)}"><geom type="box" {holder} material="frame" {contact}/>')
     opened = 1
     body: list[str] = [frame]
     latched = chain.mount == "latched"
@@ -187,7 +200,7 @@ def _chain_xml(chain: Chain, slops: list, L: float, W: float, H: float, P: float
         q_alpha = np.array([math.cos(alpha / 2), math.sin(alpha / 2), 0.0, 0.0])
         along = 0.0 if i == 0 else (L if chain.links[i - 1].kind == "node" else L / 2)
         if i == 0 and latched:
-            q, pos = _fmt(quat), _fmt(chain.base_position)
+            q, pos = _fmt(quat), _fmt(base_position)
         elif i == 0:  # bolted to its fixed frame: no slop
             q, pos = _fmt(q_alpha), "0 0 0"
         else:       # the interface plates' mechanical slop (physics/variation.py)

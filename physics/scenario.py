@@ -67,6 +67,11 @@ class Chain:
     # first segment's own latch, which can open and let the chain go (the
     # paper's Fig. 7, where a segment releases from its frame).
     mount: str = "bolted"
+    # Where the frame really is, against the declared base (metres, degrees,
+    # in the declared base's axes): the modules are flashed the declared
+    # pose, so the robot must find the difference with its sensors.
+    frame_error_position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    frame_error_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @property
     def segments(self) -> list[Link]:
@@ -111,6 +116,9 @@ class Task:
     # dock: the chain tip of module `moving` docks on the chain tip of `target`.
     moving: int = 0
     target: int = 0
+    # Which plate of `target` the moving plate B docks on: 1 (its plate B, a
+    # chain tip) or 0 (plate A of a chain's first segment on a cradle: a loop).
+    target_face: int = 1
     phases: tuple[str, ...] = ("long_range",)
     approach_gap_mm: float = 0.0    # 0: the middle of the generation's IR band
     tolerance_deg: float = 1.0
@@ -127,6 +135,11 @@ class Task:
     # (report and stop), or "continue" (the robot elects a new coordinator
     # if it must, and goes on without that module).
     on_module_loss: str = "end"
+
+    @property
+    def docking_faces(self) -> tuple[tuple[int, int], tuple[int, int]]:
+        """The moving plate and the plate it docks on, as (module, face)."""
+        return (self.moving, 1), (self.target, self.target_face)
 
 
 @dataclass(frozen=True)
@@ -165,14 +178,14 @@ class Scenario:
 _TOP_KEYS = {"robot", "generation", "planar", "seed", "description", "joint_limit_deg",
              "time", "chain", "task", "errors"}
 _CHAIN_KEYS = {"name", "base_position_mm", "base_rpy_deg", "links", "alpha_deg", "joint_deg",
-               "module_ids", "mount"}
+               "module_ids", "mount", "frame_error_mm", "frame_error_deg"}
 _TIME_KEYS = {f for f in TimeSettings.__dataclass_fields__}
 _TASK_KEYS = {f for f in Task.__dataclass_fields__}
 _ERROR_KEYS = {f for f in ErrorSettings.__dataclass_fields__}
 TASK_KINDS = ("scripted_motion", "dock")
 DOCK_PHASES = ("long_range", "medium_range", "short_range", "latch", "release")
 MEDIUM_METHODS = ("auto", "centering", "computed_offset")
-MOUNTS = ("bolted", "latched")
+MOUNTS = ("bolted", "latched", "cradle")
 MODULE_LOSS = ("end", "continue")
 
 
@@ -377,8 +390,14 @@ def _parse_chain(path: str, table: dict[str, Any], index: int, first_id: int, pl
     mount = r.get("mount", str, "bolted")
     if mount not in MOUNTS:
         raise r.error("mount", f"unknown mount {mount!r}", f"use one of: {', '.join(MOUNTS)}")
+    error_mm = r.vector("frame_error_mm", [0, 0, 0])
+    error_deg = r.vector("frame_error_deg", [0, 0, 0])
+    if planar and (error_mm[2] or error_deg[0] or error_deg[1]):
+        raise r.error("frame_error_deg" if error_deg[0] or error_deg[1] else "frame_error_mm",
+                      "a planar robot's frame can only be off in x, y and yaw",
+                      "keep z, roll and pitch at 0, or set planar = false")
     return Chain(name, tuple(v / 1000.0 for v in position_mm), rpy, tuple(links),  # type: ignore[arg-type]
-                 mount)
+                 mount, tuple(v / 1000.0 for v in error_mm), error_deg)  # type: ignore[arg-type]
 
 
 def _check_bases(path: str, chains: list[Chain], gen: Generation) -> None:
@@ -430,11 +449,22 @@ def _parse_task(path: str, table: dict[str, Any], ids: list[int], joint_limit: f
                           "keep targets within joint_limit_deg")
         targets[int(key)] = float(value)
     moving = target = 0
+    target_face = 1
     phases: tuple[str, ...] = ("long_range",)
     if kind == "dock":
+        target_face = r.get("target_face", int, 1)
+        if target_face not in (0, 1):
+            raise r.error("target_face", f"{target_face} is not a face",
+                          "use 1 (plate B of a chain tip) or 0 (plate A of a cradled chain)")
         for name in ("moving", "target"):
             value = r.get(name, int, fix=f"name the module whose chain tip {name} docks")
-            if value not in ids or not _chain_tip(chains or [], value):
+            if name == "target" and target_face == 0:
+                first = next((c for c in chains or [] if c.segments[0].module_id == value), None)
+                if first is None or first.mount != "cradle":
+                    raise r.error("target", f"plate A of module {value} is not free to dock on",
+                                  "name the first segment of a chain with mount = \"cradle\" "
+                                  "(a cradle leaves its plate A free)")
+            elif value not in ids or not _chain_tip(chains or [], value):
                 raise r.error(name, f"module {value} is not the last segment of a chain",
                               "name a module at a chain's free end (its plate B docks)")
         moving, target = int(table["moving"]), int(table["target"])
@@ -461,10 +491,10 @@ def _parse_task(path: str, table: dict[str, Any], ids: list[int], joint_limit: f
                           "write [module id, face] with face 0 (plate A) or 1 (plate B)")
         release = (int(raw[0]), int(raw[1]))
         mounts = {(c.segments[0].module_id, 0) for c in chains or [] if c.mount == "latched"}
-        if release not in {(moving, 1), (target, 1)} | mounts:
+        if release not in {(moving, 1), (target, target_face)} | mounts:
             raise r.error("release", f"plate {list(release)} is neither a docking face nor the "
                           "first plate of a latched chain",
-                          f"release [{moving}, 1] or [{target}, 1] (undock), or set "
+                          f"release [{moving}, 1] or [{target}, {target_face}] (undock), or set "
                           'mount = "latched" on the chain whose first plate should let go')
         if "release" not in phases:
             raise r.error("release", "a release is named but the phases stop before it",
@@ -477,7 +507,7 @@ def _parse_task(path: str, table: dict[str, Any], ids: list[int], joint_limit: f
         raise r.error("on_module_loss", f"unknown policy {on_loss!r}",
                       f"use one of: {', '.join(MODULE_LOSS)}")
     return Task(kind=kind, targets_deg=targets, on_module_loss=on_loss, moving=moving,
-                target=target, phases=phases, medium_method=method, release=release,
+                target=target, target_face=target_face, phases=phases, medium_method=method, release=release,
                 allow_split=r.get("allow_split", bool, False),
                 approach_gap_mm=r.number("approach_gap_mm", 0.0) if "approach_gap_mm" in table
                 else 0.0,

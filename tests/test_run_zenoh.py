@@ -367,3 +367,29 @@ def test_g3_docks_through_medium_and_short_range_and_latches(tmp_path: Path) -> 
     assert err["translation_mm"] <= 1.5, "issue 4: G3 centering ends within 1.5 mm of docked"
     assert summary["phases"][3]["end_error"]["translation_mm"] < 0.5, "welded at the seated pose"
     assert summary["topology"]["matches_truth"] is True
+
+
+@pytest.mark.parametrize("name", ["g3_dock_3d", "loop_close"])
+def test_shipped_scenario_docks_inside_the_papers_bounds(tmp_path: Path, name: str) -> None:
+    """Issue 4: a 3-D dock onto a misplaced frame, and a snake that closes into a loop."""
+    out = tmp_path / "run"
+    done = run_polybot("run", str(SCENARIOS / f"{name}.toml"), "--transport", "zenoh",
+                       "--out", str(out), "--quiet", timeout=240)
+    assert done.returncode == 0, done.stdout + done.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["success"] is True, summary["failure"]
+    phases = {p["name"]: p for p in summary["phases"]}
+    assert list(phases) == ["long_range", "medium_range", "short_range", "latch"]
+    assert all(p["ok"] for p in phases.values())
+    long, medium = phases["long_range"]["end_error"], phases["medium_range"]["end_error"]
+    assert long["lateral_mm"] <= 30 and long["roll_deg"] <= 20
+    assert max(long["pitch_deg"], long["yaw_deg"]) <= 40
+    assert medium["lateral_mm"] <= 3
+    assert max(medium["roll_deg"], medium["pitch_deg"], medium["yaw_deg"]) <= 8
+    assert summary["topology"]["matches_truth"] is True
+    if name == "loop_close":
+        # Head to tail: the ring closes on plate A of the first segment.
+        assert {"face": [1, 0], "peer": [6, 1], "orientation": 0} in summary["topology"]["connections"]
+    else:
+        # Started off in all six dimensions: the frame is not where the robot was told.
+        assert min(long["lateral_mm"], long["roll_deg"], long["pitch_deg"], long["yaw_deg"]) > 1

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -265,6 +266,8 @@ def _dock_task(**task):
     ({"phases": ["long_range", "medium_range", "short_range", "latch", "release"],
       "release": [1, 0]}, "neither a docking face"),
     ({"medium_method": "guess"}, "unknown method"),
+    ({"target": 1, "target_face": 0}, "not free to dock on"),
+    ({"target_face": 2}, "is not a face"),
 ])
 def test_dock_task_errors_name_the_fix(task, words):
     with pytest.raises(ScenarioError, match=words):
@@ -279,3 +282,29 @@ def test_a_release_from_a_latched_mount_parses():
     bad["chain"][1]["mount"] = "glued"
     with pytest.raises(ScenarioError, match="unknown mount"):
         parse_scenario(bad)
+
+
+def test_a_loop_docks_on_the_plate_a_of_a_cradled_chain():
+    loop = {"robot": "r", "generation": "G3", "planar": True,
+            "chain": [{"name": "snake", "links": ["segment"] * 6, "mount": "cradle"}],
+            "task": {"kind": "dock", "moving": 6, "target": 1, "target_face": 0}}
+    s = parse_scenario(loop)
+    assert s.task.docking_faces == ((6, 1), (1, 0)) and s.chains[0].mount == "cradle"
+
+
+def test_a_frame_error_moves_the_frame_but_not_what_the_robot_is_told():
+    from deploy.flash import module_configs
+    from physics.model import frame_pose
+
+    raw = _dock_task()
+    raw["chain"][1].update(frame_error_mm=[3, -4, 0], frame_error_deg=[0, 0, 90])
+    s = parse_scenario(raw)
+    position, quat = frame_pose(s.chains[1])
+    assert position == pytest.approx([0.203, 0.096, 0.0])
+    assert quat == pytest.approx([math.cos(math.pi / 4), 0, 0, math.sin(math.pi / 4)])
+    flashed = module_configs(s)[0].firmware.chains[1]
+    assert flashed["base_position_m"] == pytest.approx([0.2, 0.1, 0.0])
+    assert flashed["base_rpy_deg"] == [0, 0, 0]
+    raw["chain"][1]["frame_error_deg"] = [4, 0, 0]
+    with pytest.raises(ScenarioError, match="only be off in x, y and yaw"):
+        parse_scenario(raw)
