@@ -24,6 +24,7 @@ bench: $(STAMP)
 	$(PY) bench/physics_tick.py
 	$(PY) bench/hardware_figures.py
 	$(PY) bench/ik.py
+	$(PY) bench/loop_latency.py
 	$(PY) bench/medium_range.py
 
 # Regenerate the protobuf code after editing bus/proto/polybot.proto.

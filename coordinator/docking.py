@@ -88,7 +88,8 @@ CENTRED_M, CENTRED_RAD = 0.0005, math.radians(1.0)
 CENTRING_GATE_M, CENTRING_GATE_RAD = 0.0003, math.radians(0.3)   # as medium_range's gate
 YAW_PRIOR_COUNTS_PER_DEG = {"G2": 200.0, "G3": 10.0}
 MAX_CLOSE_M = 0.002      # one medium-range move closes the gap by at most this
-BLOCKED_MIN_M, BLOCKED_FRACTION = 0.0002, 0.3   # asked to close this much, moved < 30 %: touching
+# Within pin reach, asked to close this much and moved less than 30 % of it: touching.
+BLOCKED_WITHIN_M, BLOCKED_MIN_M, BLOCKED_FRACTION = 0.010, 0.0002, 0.3
 IR_GAP_BAND_M = (0.011, 0.030)   # G3 readings measure the gap here (saturated closer in)
 AMBIENT_COUNTS = 60.0    # assumed room ambient for saturation checks (readings are differences)
 LOST_READINGS_S = 0.5    # no fresh IR for this long: stop moving
@@ -544,7 +545,8 @@ class Dock:
                 step = self._centering_step(readings, model, end_gap)
                 used = pb.METHOD_CENTERING
             p, delta, done = step
-            if asked_close < -BLOCKED_MIN_M and model[0] - model_gap > BLOCKED_FRACTION * asked_close:
+            if (model_gap < BLOCKED_WITHIN_M and asked_close < -BLOCKED_MIN_M
+                    and model[0] - model_gap > BLOCKED_FRACTION * asked_close):
                 # The last step asked to close in and the face barely moved: the
                 # plates touch (an edge, when tilted). Short range takes it from here.
                 log.debug("%.2f s medium: blocked at model gap %.2f mm", self.now, model[0] * 1e3)

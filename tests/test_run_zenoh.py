@@ -393,3 +393,16 @@ def test_shipped_scenario_docks_inside_the_papers_bounds(tmp_path: Path, name: s
     else:
         # Started off in all six dimensions: the frame is not where the robot was told.
         assert min(long["lateral_mm"], long["roll_deg"], long["pitch_deg"], long["yaw_deg"]) > 1
+
+
+def test_spiral_search_finds_a_face_long_range_missed(tmp_path: Path) -> None:
+    """Paper III-A: when the IR sees nothing after long range, spiral until it does."""
+    out = tmp_path / "run"
+    done = run_polybot("run", str(TEST_SCENARIOS / "spiral_search.toml"), "--transport", "zenoh",
+                       "--out", str(out), "--quiet", timeout=180)
+    assert done.returncode == 0, done.stdout + done.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    long, medium = summary["phases"]
+    assert long["method"] == "spiral_search" and long["ok"] is True
+    assert long["end_error"]["lateral_mm"] <= 30, "the spiral ends inside the acquisition region"
+    assert medium["ok"] is True and medium["end_error"]["lateral_mm"] <= 3

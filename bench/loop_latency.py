@@ -1,0 +1,208 @@
+"""The coordinator's loop latency over Zenoh: IR sample set published to motion command received.
+
+    python bench/loop_latency.py [--cycles 300] [--period-ms 20]
+
+Two processes on loopback, joined by a Zenoh router this script starts:
+
+* the *modules* (this process) publish, every period, the two docking
+  faces' IR sample sets of the G3 seven-to-one scenario (values from the
+  optics model for a face 25 mm out and a little off centre, plus the
+  joint states), then wait for the joint command to the moving chain's
+  last module, and time it;
+* the *coordinator* (a spawned process) is the real docking task
+  (``coordinator.docking.Dock``) in medium range: on each complete pair of
+  sets it assembles the readings, takes the centering step, solves the
+  inverse kinematics of the move ``T_g = T . T_o`` and sends the joint
+  commands, the way its medium-range script does each step.
+
+The coordinator here acts on arrival; inside a module process it acts on
+its next control tick, which adds up to one control period (20 ms by
+default) on top of this figure. Goal (issue 4): p50 at most 1 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import platform
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bus.catalogue import IR_SAMPLES, JOINT_COMMAND  # noqa: E402
+from bus.node import Node  # noqa: E402
+from bus.proto import polybot_pb2 as pb  # noqa: E402
+from bus.transport import open_transport  # noqa: E402
+from bus.zenoh_config import ZenohSettings, free_port, loopback_endpoint  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIO = ROOT / "scenarios" / "g3_dock_7_1.toml"
+ROBOT = "latency"
+GOAL_P50_MS = 1.0
+TIP = 7
+
+
+def coordinator(endpoint: str, ready: "mp.synchronize.Event", stop: "mp.synchronize.Event") -> None:
+    """The docking task in medium range, stepping once per complete pair of IR sample sets."""
+    from coordinator.docking import MEDIUM_END_GAP_M
+    from coordinator.kinematics import invert
+    from modules.robot_bus import RobotBusPort
+    from physics import optics as o
+
+    node = Node(open_transport("zenoh", settings=ZenohSettings(mode="client",
+                                                               connect=(endpoint,))),
+                ROBOT, 1, inline=True, name="coordinator")
+    dock, _, _ = approach(RobotBusPort(node, lockstep=False))
+    assert dock.ir is not None
+    lock = threading.Lock()
+
+    def on_set(msg: pb.IrSampleSet, key: str) -> None:
+        try:
+            step(msg)
+        except Exception as err:   # noqa: BLE001 - the bench must say why, not hang
+            print(f"coordinator step failed: {err!r}", file=sys.stderr)
+            raise
+
+    def step(msg: pb.IrSampleSet) -> None:
+        with lock:
+            now = time.monotonic()
+            dock.ir.add(msg, now)
+            readings = dock.ir.centering_readings(now - 0.1)
+            if readings is None or msg.header.src != dock.target:
+                return
+            model = dock._model_offset()
+            p, delta, _ = dock._centering_step(readings, model, MEDIUM_END_GAP_M["G3"])
+            t_m, _ = dock._poses()
+            goal = t_m @ invert(o.offset_transform(p)) @ o.offset_transform(p + delta)
+            move = dock._move_face(goal, required=False)
+            next(move)                  # solves the IK and sends the commands
+            move.close()
+
+    node.subscribe(IR_SAMPLES, on_set)
+    ready.set()
+    stop.wait(600)
+    node.close()
+
+
+class _Silent:
+    """A bus port that sends nothing (the modules' side only needs the poses)."""
+
+    def listen(self, *args: object) -> None:
+        pass
+
+    def send(self, *args: object, **ids: object) -> None:
+        pass
+
+
+def approach(port: object) -> tuple[object, np.ndarray, np.ndarray]:
+    """The docking task at the start of medium range: the arm where long range puts it.
+
+    Returns the task and the target and moving faces' poses, the same in
+    both processes (the IR sets are the optics model's for these poses,
+    the moving face 2 mm off centre).
+    """
+    from coordinator.docking import Dock
+    from coordinator.kinematics import transform
+    from deploy.flash import module_configs
+    from physics.scenario import load_scenario
+
+    config = module_configs(load_scenario(SCENARIO))[0].firmware
+    dock = Dock(config, 1, port)   # type: ignore[arg-type]
+    dock.angles = {m: 0.0 for m in config.robot_module_ids}
+    chain = dock.chains[dock.moving]
+    result = dock._ik(chain, dock._plan(), dock._theta(chain))
+    dock.angles.update(zip(chain.module_ids, (float(t) for t in result.theta)))
+    dock._new_assembler()
+    t_m, t_t = dock._poses()
+    return dock, t_t, t_m @ transform((0.0, 0.002, 0.0))
+
+
+def _sets(t_pose: np.ndarray, m_pose: np.ndarray, stamp_ns: int, cycle: int
+          ) -> list[pb.IrSampleSet]:
+    """What faces (7, 1) and (8, 1) publish: each the other's emitters on its detectors."""
+    from physics import optics as o
+
+    plate = o.nominal_plate("G3")
+    out = []
+    for src, slot, matrix in ((7, 1, o.intensity_matrix(plate, t_pose, plate, m_pose)),
+                              (8, 0, o.intensity_matrix(plate, m_pose, plate, t_pose))):
+        out.append(pb.IrSampleSet(header=pb.Header(src=src, stamp_ns=stamp_ns),
+                                  face=1, slot=slot, cycle=cycle % 16,
+                                  n_detectors=matrix.shape[1],
+                                  values=[int(round(v)) for v in matrix.reshape(-1)]))
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cycles", type=int, default=300)
+    ap.add_argument("--period-ms", type=float, default=20.0)
+    args = ap.parse_args()
+
+    endpoint = loopback_endpoint(free_port())
+    router = open_transport("zenoh", settings=ZenohSettings(mode="router", listen=(endpoint,)))
+    ctx = mp.get_context("spawn")
+    ready, stop = ctx.Event(), ctx.Event()
+    child = ctx.Process(target=coordinator, args=(endpoint, ready, stop), daemon=True)
+    child.start()
+    client = ZenohSettings(mode="client", connect=(endpoint,))
+    # One node per module, as the header names its sender.
+    node, node8 = (Node(open_transport("zenoh", settings=client), ROBOT, m, inline=True,
+                        name=f"module {m}") for m in (7, 8))
+    arrived = threading.Event()
+    node.subscribe(JOINT_COMMAND, lambda m, k: arrived.set(),
+                   JOINT_COMMAND.key(ROBOT, module=TIP))
+    latencies: list[float] = []
+    _, t_pose, m_pose = approach(_Silent())
+    try:
+        if not ready.wait(60):
+            raise SystemExit("the coordinator process did not start within 60 s")
+        time.sleep(0.5)                              # let the subscriptions propagate
+        for cycle in range(args.cycles + 20):
+            moving, target = _sets(t_pose, m_pose, time.monotonic_ns(), cycle)
+            arrived.clear()
+            node.publish(IR_SAMPLES, moving, module=7)
+            t0 = time.perf_counter()
+            node8.publish(IR_SAMPLES, target, module=8)  # completes the pair: the step runs
+            if arrived.wait(1.0) and cycle >= 20:        # the first 20 warm the caches
+                latencies.append((time.perf_counter() - t0) * 1000.0)
+            time.sleep(args.period_ms / 1000.0)
+    finally:
+        stop.set()
+        child.join(10)
+        if child.is_alive():
+            child.kill()
+        node.close()
+        node8.close()
+        router.close()
+    if not latencies:
+        print(json.dumps({"error": "no joint command came back"}))
+        return 1
+    lat = np.array(latencies)
+    print(json.dumps({
+        "benchmark": "coordinator_loop_latency",
+        "transport": "zenoh (loopback, one router)",
+        "path": "IR sample set published -> medium-range step (readings, centering, IK) -> "
+                "joint command received",
+        "cycles": len(lat), "lost": args.cycles - len(lat),
+        "p50_ms": round(float(np.percentile(lat, 50)), 3),
+        "p99_ms": round(float(np.percentile(lat, 99)), 3),
+        "max_ms": round(float(lat.max()), 3),
+        "goal_p50_ms": GOAL_P50_MS,
+        "meets_goal": bool(np.percentile(lat, 50) <= GOAL_P50_MS),
+        "note": "acting on arrival; a module process acts on its next control tick, "
+                "adding up to one control period",
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
+    }, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
