@@ -27,6 +27,16 @@ GROW = str(SCENARIOS / "g2_grow_arm.toml")
 LONG = str(TEST_SCENARIOS / "long_hold.toml")
 
 
+def _quiet_run(scenario: str, tmp_path: Path, timeout: float
+               ) -> tuple[subprocess.CompletedProcess[str], dict]:
+    """``polybot run SCENARIO --transport zenoh --quiet``, which must succeed; its summary."""
+    out = tmp_path / "run"
+    done = run_polybot("run", scenario, "--transport", "zenoh", "--out", str(out), "--quiet",
+                       timeout=timeout)
+    assert done.returncode == 0, done.stdout + done.stderr
+    return done, json.loads((out / "summary.json").read_text())
+
+
 def read_messages(log: Path, skip_sim: bool = True) -> list[tuple[int, str, bytes]]:
     """Every message as (sim stamp, channel, bytes), in a canonical order.
 
@@ -334,11 +344,7 @@ def test_sigkill_of_the_coordinator_in_medium_range_and_the_docking_completes(
 ])
 def test_long_range_ends_inside_the_acquisition_region(tmp_path: Path, name: str, modules: int,
                                                        band: tuple[int, int]) -> None:
-    out = tmp_path / "run"
-    done = run_polybot("run", str(SCENARIOS / f"{name}.toml"), "--transport", "zenoh",
-                       "--out", str(out), "--quiet", timeout=180)
-    assert done.returncode == 0, done.stdout + done.stderr
-    summary = json.loads((out / "summary.json").read_text())
+    done, summary = _quiet_run(str(SCENARIOS / f"{name}.toml"), tmp_path, timeout=180)
     assert len([p for p in summary["processes"] if p["role"] == "module"]) == modules
     phase = summary["phases"][0]
     assert phase["name"] == "long_range" and phase["ok"] is True
@@ -352,11 +358,7 @@ def test_long_range_ends_inside_the_acquisition_region(tmp_path: Path, name: str
 
 def test_g3_docks_through_medium_and_short_range_and_latches(tmp_path: Path) -> None:
     """Paper IV-D: seven modules dock with an eighth, planar, through to latching."""
-    out = tmp_path / "run"
-    done = run_polybot("run", str(SCENARIOS / "g3_dock_7_1.toml"), "--transport", "zenoh",
-                       "--out", str(out), "--quiet", timeout=240)
-    assert done.returncode == 0, done.stdout + done.stderr
-    summary = json.loads((out / "summary.json").read_text())
+    done, summary = _quiet_run(str(SCENARIOS / "g3_dock_7_1.toml"), tmp_path, timeout=240)
     names = [p["name"] for p in summary["phases"]]
     assert names == ["long_range", "medium_range", "short_range", "latch"]
     assert all(p["ok"] for p in summary["phases"])
@@ -372,11 +374,7 @@ def test_g3_docks_through_medium_and_short_range_and_latches(tmp_path: Path) -> 
 @pytest.mark.parametrize("name", ["g3_dock_3d", "loop_close"])
 def test_shipped_scenario_docks_inside_the_papers_bounds(tmp_path: Path, name: str) -> None:
     """Issue 4: a 3-D dock onto a misplaced frame, and a snake that closes into a loop."""
-    out = tmp_path / "run"
-    done = run_polybot("run", str(SCENARIOS / f"{name}.toml"), "--transport", "zenoh",
-                       "--out", str(out), "--quiet", timeout=240)
-    assert done.returncode == 0, done.stdout + done.stderr
-    summary = json.loads((out / "summary.json").read_text())
+    done, summary = _quiet_run(str(SCENARIOS / f"{name}.toml"), tmp_path, timeout=240)
     assert summary["success"] is True, summary["failure"]
     phases = {p["name"]: p for p in summary["phases"]}
     assert list(phases) == ["long_range", "medium_range", "short_range", "latch"]
@@ -397,11 +395,7 @@ def test_shipped_scenario_docks_inside_the_papers_bounds(tmp_path: Path, name: s
 
 def test_spiral_search_finds_a_face_long_range_missed(tmp_path: Path) -> None:
     """Paper III-A: when the IR sees nothing after long range, spiral until it does."""
-    out = tmp_path / "run"
-    done = run_polybot("run", str(TEST_SCENARIOS / "spiral_search.toml"), "--transport", "zenoh",
-                       "--out", str(out), "--quiet", timeout=180)
-    assert done.returncode == 0, done.stdout + done.stderr
-    summary = json.loads((out / "summary.json").read_text())
+    done, summary = _quiet_run(str(TEST_SCENARIOS / "spiral_search.toml"), tmp_path, timeout=180)
     long, medium = summary["phases"]
     assert long["method"] == "spiral_search" and long["ok"] is True
     assert long["end_error"]["lateral_mm"] <= 30, "the spiral ends inside the acquisition region"
