@@ -88,8 +88,9 @@ CENTRED_M, CENTRED_RAD = 0.0005, math.radians(1.0)
 CENTRING_GATE_M, CENTRING_GATE_RAD = 0.0003, math.radians(0.3)   # as medium_range's gate
 YAW_PRIOR_COUNTS_PER_DEG = {"G2": 200.0, "G3": 10.0}
 MAX_CLOSE_M = 0.002      # one medium-range move closes the gap by at most this
-# Within pin reach, asked to close this much and moved less than 30 % of it: touching.
-BLOCKED_WITHIN_M, BLOCKED_MIN_M, BLOCKED_FRACTION = 0.010, 0.0002, 0.3
+# Within a tilted plate's edge of contact, asked to close this much and moved less than
+# 30 % of it, twice running: touching.
+BLOCKED_WITHIN_M, BLOCKED_MIN_M, BLOCKED_FRACTION, BLOCKED_STEPS = 0.005, 0.0002, 0.3, 2
 IR_GAP_BAND_M = (0.011, 0.030)   # G3 readings measure the gap here (saturated closer in)
 AMBIENT_COUNTS = 60.0    # assumed room ambient for saturation checks (readings are differences)
 LOST_READINGS_S = 0.5    # no fresh IR for this long: stop moving
@@ -520,7 +521,7 @@ class Dock:
         last: mr.OffsetEstimate | None = None
         used = method_id
         since = self.now
-        asked_close, model_gap = 0.0, math.inf
+        asked_close, model_gap, blocked = 0.0, math.inf, 0
         for _ in range(MEDIUM_MAX_STEPS):
             readings = yield from self._readings(since)
             model = self._model_offset()
@@ -545,10 +546,12 @@ class Dock:
                 step = self._centering_step(readings, model, end_gap)
                 used = pb.METHOD_CENTERING
             p, delta, done = step
-            if (model_gap < BLOCKED_WITHIN_M and asked_close < -BLOCKED_MIN_M
-                    and model[0] - model_gap > BLOCKED_FRACTION * asked_close):
-                # The last step asked to close in and the face barely moved: the
-                # plates touch (an edge, when tilted). Short range takes it from here.
+            stuck = (float(p[0]) < BLOCKED_WITHIN_M and asked_close < -BLOCKED_MIN_M
+                     and model[0] - model_gap > BLOCKED_FRACTION * asked_close)
+            blocked = blocked + 1 if stuck else 0
+            if blocked >= BLOCKED_STEPS:
+                # Steps asked to close in and the face barely moved: the plates
+                # touch (an edge, when tilted). Short range takes it from here.
                 log.debug("%.2f s medium: blocked at model gap %.2f mm", self.now, model[0] * 1e3)
                 done = True
             log.debug("%.2f s medium %s: model %s est %s delta %s done %s", self.now, chosen,

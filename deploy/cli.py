@@ -52,6 +52,25 @@ def _parser() -> argparse.ArgumentParser:
                        help="sampled physical plates for the spread band")
     curve.add_argument("--seed", type=int, default=0)
 
+    ev = sub.add_parser("eval", help="seeded Monte Carlo trials of a scenario: success rates "
+                        "with 95%% intervals, end errors per phase, failures; DIR/eval.json and plots")
+    ev.add_argument("scenario", help="scenario file (TOML); its [eval] table sets the spreads")
+    ev.add_argument("--trials", type=int, default=20)
+    ev.add_argument("--transport", choices=TRANSPORTS, default="local",
+                    help="local: each trial in one process (fast); zenoh: one process per part")
+    ev.add_argument("--jobs", type=int, default=None,
+                    help="trials run at once (default: the number of CPUs)")
+    ev.add_argument("--out", type=Path, default=None,
+                    help="evaluation folder (default: runs/eval-<scenario>-<time>)")
+    ev.add_argument("--record", action="store_true", help="keep each trial's log.mcap")
+
+    ren = sub.add_parser("render", help="PNG snapshots of a run's key moments and an animated "
+                         "GIF, from its log.mcap (MuJoCo offscreen: MUJOCO_GL=egl or osmesa)")
+    ren.add_argument("run_dir", type=Path, help="a run folder written by `polybot run`")
+    ren.add_argument("--out", type=Path, default=None, help="default: RUN_DIR/render")
+    ren.add_argument("--size", default="640x480", help="image size, WIDTHxHEIGHT")
+    ren.add_argument("--frames", type=int, default=90, help="frames in the animation")
+
     insp = sub.add_parser("inspect", help="list a log's channels, message counts and time span")
     insp.add_argument("log", type=Path, help="a log.mcap, or a run folder holding one")
     return p
@@ -77,7 +96,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
         result = run_zenoh(scenario, args.mode, out, progress, scenario_path=args.scenario)
     _print_result(result.summary)
-    print(f"run folder: {out}  (summary.json, log.mcap, logs/)")
+    extra = ""
+    if result.summary.get("phases"):
+        from deploy.render import plot_run, read_run
+
+        plot_run(read_run(out))
+        extra = ", distance.png"
+    print(f"run folder: {out}  (summary.json, log.mcap{extra}, logs/)")
     return result.exit_status
 
 
@@ -102,6 +127,63 @@ def _print_result(s: dict) -> None:
     verdict = "SUCCESS" if s["success"] else f"FAILED: {s['failure']}"
     print(f"{verdict} | sim {s['sim_time_s']:.2f} s in {s['wall_time_s']:.2f} s wall "
           f"({s['real_time_factor']:.1f}x real time), mission {s['mission']['state']}")
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    import os
+
+    from deploy.evaluation import evaluate, wilson
+    from physics.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)       # bad input stops here, before any trial
+    jobs = args.jobs or os.cpu_count() or 1
+    out = args.out or Path("runs") / f"eval-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    print(f"polybot eval: {scenario.name}, {args.trials} trials over {args.transport}, "
+          f"{jobs} at once, seed {scenario.seed}", file=sys.stderr)
+    ok = [0]
+
+    def on_result(summary: dict, done: int, total: int) -> None:
+        ok[0] += bool(summary["success"])
+        lo, hi = wilson(ok[0], done)
+        what = "success" if summary["success"] else f"failed: {summary['failure']}"
+        print(f"trial {done:>4}/{total} (#{summary['trial']}, seed {summary['seed']}): {what} | "
+              f"{ok[0]}/{done} succeeded ({100 * ok[0] / done:.1f} %, 95 % CI "
+              f"{100 * lo:.0f}-{100 * hi:.0f} %)", file=sys.stderr, flush=True)
+
+    result = evaluate(args.scenario, args.trials, args.transport, jobs, out, args.record, on_result)
+    o = result["overall"]
+    print(f"{'phase':<13} {'success':>9} {'95% CI':>13}  end error median / p90 (ground truth)")
+    for name, ph in result["phases"].items():
+        e = ph.get("end_error") or {}
+        err = (f"lateral {e['lateral_mm']['median']:.1f} / {e['lateral_mm']['p90']:.1f} mm, "
+               f"gap {e['gap_mm']['median']:.1f} / {e['gap_mm']['p90']:.1f} mm" if e else "-")
+        rate = f"{ph['successes']}/{ph['trials']}"
+        print(f"{name:<13} {rate:>9} {100 * ph['ci95'][0]:>5.0f}-{100 * ph['ci95'][1]:>3.0f} %  {err}")
+    print(f"overall: {o['successes']}/{o['trials']} succeeded ({100 * (o['rate'] or 0):.1f} %, "
+          f"95 % CI {100 * o['ci95'][0]:.0f}-{100 * o['ci95'][1]:.0f} %); "
+          f"{result['trials_per_minute']:.1f} trials a minute")
+    for reason, n in result["failures"]["by_reason"].items():
+        print(f"  {n} x {reason}")
+    print(f"eval folder: {out}  (eval.json, end_error.png, failures.png, trials/)")
+    return 0
+
+
+def _cmd_render(args: argparse.Namespace) -> int:
+    from deploy.render import plot_run, read_run, render_run
+
+    try:
+        width, height = (int(v) for v in args.size.lower().split("x"))
+    except ValueError:
+        raise PolybotError(f"--size {args.size}: write WIDTHxHEIGHT, e.g. --size 640x480") from None
+    if width < 16 or height < 16 or args.frames < 1:
+        raise PolybotError("--size and --frames must be positive (at least 16x16, 1 frame)")
+    run = read_run(args.run_dir)
+    paths = render_run(run, args.out, width, height, args.frames)
+    if run.summary.get("phases"):
+        paths.append(plot_run(run))
+    for path in paths:
+        print(path)
+    return 0
 
 
 def _cmd_inspect(args: argparse.Namespace) -> int:
@@ -137,6 +219,10 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_run(args)
         if args.command == "ir-curve":
             return _cmd_ir_curve(args)
+        if args.command == "eval":
+            return _cmd_eval(args)
+        if args.command == "render":
+            return _cmd_render(args)
         return _cmd_inspect(args)
     except RunError as err:  # the input was fine; the run could not finish
         print(f"polybot: run failed: {err}", file=sys.stderr)

@@ -124,8 +124,10 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
             children.append(_spawn("module", config.firmware.module_id,
                                    ["modules.process", "--flash", str(path), *child_zenoh], logs))
         physics = _spawn("physics", None,
-                         ["physics.process", scenario_path or scenario.path, "--seed",
-                          str(scenario.seed), "--mode", mode, "--expect-supervisor",
+                         ["physics.process", scenario_path or scenario.path,
+                          *(["--seed", str(scenario.seed)] if scenario.trial is None else
+                            ["--seed", str(scenario.trial[0]), "--trial", str(scenario.trial[1])]),
+                          "--mode", mode, "--expect-supervisor",
                           *(["--expect-recorder"] if record else []), *child_zenoh],
                          logs)
         children.append(physics)

@@ -12,6 +12,7 @@ from bus.errors import PolybotError
 from bus.node import Node
 from deploy.child import add_zenoh_args, open_child_transport, watch_parent
 from physics.scenario import load_scenario
+from physics.trial import trial_scenario
 from physics.server import MODES, PhysicsServer
 
 
@@ -19,6 +20,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="polybot-physics", description=__doc__)
     parser.add_argument("scenario")
     parser.add_argument("--seed", type=int, default=None)
+    parser.add_argument("--trial", type=int, default=None,
+                        help="run trial N of the scenario (polybot eval; physics/trial.py)")
     parser.add_argument("--mode", choices=MODES, default="lockstep")
     parser.add_argument("--expect-recorder", action="store_true")
     parser.add_argument("--expect-supervisor", action="store_true",
@@ -28,6 +31,8 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     try:
         scenario = load_scenario(args.scenario).with_seed(args.seed)
+        if args.trial is not None:
+            scenario = trial_scenario(scenario, args.trial)
         transport = open_child_transport(args)
     except PolybotError as err:
         print(f"polybot-physics: {err}", file=sys.stderr)

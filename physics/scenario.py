@@ -108,6 +108,22 @@ class ErrorSettings:
 
 
 @dataclass(frozen=True)
+class EvalSettings:
+    """How ``polybot eval`` varies a scenario from trial to trial (uniform, +- these).
+
+    Every trial also draws its own hardware (encoder bias, backlash, slop,
+    clocks, IR parts) from ``[errors]`` with its own seed. The defaults are
+    assumed: a few degrees of starting pose and a few millimetres and degrees
+    of where the other chains' frames really are (the robot is always told
+    the declared pose).
+    """
+
+    joint_jitter_deg: float = 3.0     # each segment's initial angle
+    frame_jitter_mm: float = 3.0      # the other chains' frames: x, y (and z unless planar)
+    frame_jitter_deg: float = 2.0     # ... yaw (and roll, pitch unless planar)
+
+
+@dataclass(frozen=True)
 class Task:
     """What the coordinator is asked to do. ``scripted_motion``: move joints to targets."""
 
@@ -155,6 +171,9 @@ class Scenario:
     time: TimeSettings
     task: Task
     errors: ErrorSettings = ErrorSettings()
+    evaluation: EvalSettings = EvalSettings()
+    # (base seed, index) when this is a trial of ``polybot eval`` (physics/trial.py).
+    trial: tuple[int, int] | None = None
 
     @property
     def module_ids(self) -> list[int]:
@@ -176,12 +195,11 @@ class Scenario:
 
 # ------------------------------------------------------------------ loading
 _TOP_KEYS = {"robot", "generation", "planar", "seed", "description", "joint_limit_deg",
-             "time", "chain", "task", "errors"}
+             "time", "chain", "task", "errors", "eval"}
 _CHAIN_KEYS = {"name", "base_position_mm", "base_rpy_deg", "links", "alpha_deg", "joint_deg",
                "module_ids", "mount", "frame_error_mm", "frame_error_deg"}
 _TIME_KEYS = {f for f in TimeSettings.__dataclass_fields__}
 _TASK_KEYS = {f for f in Task.__dataclass_fields__}
-_ERROR_KEYS = {f for f in ErrorSettings.__dataclass_fields__}
 TASK_KINDS = ("scripted_motion", "dock")
 DOCK_PHASES = ("long_range", "medium_range", "short_range", "latch", "release")
 MEDIUM_METHODS = ("auto", "centering", "computed_offset")
@@ -304,8 +322,9 @@ def parse_scenario(raw: dict[str, Any], path: str = "<scenario>") -> Scenario:
 
     task = _parse_task(path, top.get("task", dict, {}), ids, joint_limit, chains)
     errors = _parse_errors(path, top.get("errors", dict, {}))
+    evaluation = _parse_spreads(path, top.get("eval", dict, {}), "eval.", EvalSettings)
     return Scenario(path=path, robot=robot, generation=generation, planar=planar, seed=seed,
-                    errors=errors,
+                    errors=errors, evaluation=evaluation,
                     description=top.get("description", str, ""), joint_limit_deg=joint_limit,
                     chains=tuple(chains), time=time, task=task)
 
@@ -414,15 +433,21 @@ def _check_bases(path: str, chains: list[Chain], gen: Generation) -> None:
 
 
 def _parse_errors(path: str, table: dict[str, Any]) -> ErrorSettings:
-    r = _Reader(path, table, "errors.", _ERROR_KEYS)
+    return _parse_spreads(path, table, "errors.", ErrorSettings)
+
+
+def _parse_spreads(path: str, table: dict[str, Any], prefix: str, cls: Any) -> Any:
+    """A table of non-negative spreads into the dataclass ``cls`` (defaults for absent keys)."""
+    keys = {f for f in cls.__dataclass_fields__}
+    r = _Reader(path, table, prefix, keys)
     values = {}
-    for key in _ERROR_KEYS:
-        value = r.number(key, getattr(ErrorSettings, key))
+    for key in keys:
+        value = r.number(key, getattr(cls, key))
         if value < 0:
             raise r.error(key, f"must not be negative, got {value:g}",
-                          "use 0 for a perfect part, or a positive spread")
+                          "use 0 for none (a perfect part), or a positive spread")
         values[key] = value
-    return ErrorSettings(**values)
+    return cls(**values)
 
 
 def _chain_tip(chains: list[Chain], module: int) -> bool:

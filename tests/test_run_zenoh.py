@@ -400,3 +400,26 @@ def test_spiral_search_finds_a_face_long_range_missed(tmp_path: Path) -> None:
     assert long["method"] == "spiral_search" and long["ok"] is True
     assert long["end_error"]["lateral_mm"] <= 30, "the spiral ends inside the acquisition region"
     assert medium["ok"] is True and medium["end_error"]["lateral_mm"] <= 3
+
+
+def test_a_run_plots_its_faces_and_renders_its_key_moments(grow_run, tmp_path: Path) -> None:
+    """Issue 5: `polybot run` writes distance.png; `polybot render` snapshots and a GIF."""
+    import numpy as np
+    from PIL import Image
+
+    _, out = grow_run
+    assert (out / "distance.png").stat().st_size > 10_000
+    done = run_polybot("render", str(out), "--out", str(tmp_path / "render"), "--size",
+                       "320x240", "--frames", "12")
+    assert done.returncode == 0, done.stdout + done.stderr
+    names = [Path(line).name for line in done.stdout.split()]
+    assert names[0] == "00-start.png" and "run.gif" in names
+    assert any("docked" in n for n in names) and any("released" in n for n in names)
+    start = np.asarray(Image.open(tmp_path / "render" / "00-start.png"), dtype=float)
+    docked = np.asarray(Image.open(next((tmp_path / "render").glob("*-docked.png"))), dtype=float)
+    assert start.shape == (240, 320, 3) and start.std() > 5, "not a blank image"
+    assert np.abs(start - docked).mean() > 1.0, "the robot moved between start and docked"
+    with Image.open(tmp_path / "render" / "run.gif") as gif:
+        assert 2 <= gif.n_frames <= 12   # identical frames (the robot at rest) merge
+    bad = run_polybot("render", str(tmp_path))
+    assert bad.returncode == 2 and "no summary.json" in bad.stderr

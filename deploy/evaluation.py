@@ -1,0 +1,241 @@
+"""Seeded Monte Carlo trials of a scenario, and what they add up to (``polybot eval``).
+
+Trial ``i`` is :func:`physics.trial.trial_scenario`: its own seed (new
+hardware draws), a jittered start and the other chains' frames off where
+they are declared, within the scenario's ``[eval]`` spreads. A trial is one
+lockstep run (``local`` or ``zenoh``: the same trial gives the same result
+on either). :func:`aggregate` turns the per-trial summaries into
+``eval.json``: success with a 95 % Wilson interval overall and per phase,
+the end-error distribution of each phase, and the failures counted by phase
+and reason. :func:`write_plots` draws them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+import time
+from collections import Counter
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bus.errors import PolybotError
+from physics.trial import trial_scenario
+
+Z95 = 1.959963984540054    # two-sided 95 % normal quantile
+ERROR_KEYS = ("translation_mm", "lateral_mm", "gap_mm", "roll_deg", "pitch_deg", "yaw_deg")
+# The paper's bounds at the end of each phase (brief, section 5): lateral mm, angle degrees.
+PHASE_BOUNDS = {"long_range": (30.0, 40.0), "medium_range": (3.0, 8.0),
+                "short_range": (3.0, 8.0)}
+
+
+# ------------------------------------------------------------------ running
+@dataclass(frozen=True)
+class TrialJob:
+    scenario_path: str
+    index: int
+    transport: str
+    out_dir: str
+    record: bool
+
+
+def run_trial(job: TrialJob) -> dict[str, Any]:
+    """Run one trial to its summary (in a worker process: no state shared with the caller)."""
+    import logging
+
+    from physics.scenario import load_scenario
+
+    logging.basicConfig(level=logging.ERROR)
+    scenario = trial_scenario(load_scenario(job.scenario_path), job.index)
+    out = Path(job.out_dir)
+    if job.transport == "local":
+        from deploy.local_run import run_local
+
+        result = run_local(scenario, "lockstep", out, record=job.record)
+    else:
+        from deploy.launcher import run_zenoh
+
+        result = run_zenoh(scenario, "lockstep", out, scenario_path=job.scenario_path,
+                           record=job.record)
+    summary = dict(result.summary)
+    summary["trial"] = job.index
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def run_trials(scenario_path: str, trials: int, transport: str, jobs: int, out_dir: Path,
+               record: bool = False,
+               on_result: Callable[[dict[str, Any], int, int], None] | None = None
+               ) -> list[dict[str, Any]]:
+    """Run ``trials`` trials on ``jobs`` worker processes; their summaries in trial order."""
+    if trials < 1:
+        raise PolybotError(f"--trials {trials}: need at least one trial; pass e.g. --trials 20")
+    if jobs < 1:
+        raise PolybotError(f"--jobs {jobs}: need at least one worker; pass e.g. --jobs 2")
+    work = [TrialJob(scenario_path, i, transport, str(out_dir / "trials" / f"trial-{i:04d}"),
+                     record) for i in range(trials)]
+    results: list[dict[str, Any]] = []
+    ctx = mp.get_context("spawn")    # never fork a process that may hold a Zenoh session
+    with ctx.Pool(processes=min(jobs, trials)) as pool:
+        for summary in pool.imap_unordered(run_trial, work):
+            results.append(summary)
+            if on_result:
+                on_result(summary, len(results), trials)
+    return sorted(results, key=lambda s: s["trial"])
+
+
+# -------------------------------------------------------------- aggregating
+def wilson(successes: int, n: int) -> tuple[float, float]:
+    """95 % Wilson score interval of a success rate (0, 1 for no trials)."""
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    den = 1 + Z95 ** 2 / n
+    mid = (p + Z95 ** 2 / (2 * n)) / den
+    half = Z95 * math.sqrt(p * (1 - p) / n + Z95 ** 2 / (4 * n * n)) / den
+    return max(0.0, mid - half), min(1.0, mid + half)
+
+
+def _rate(successes: int, n: int) -> dict[str, Any]:
+    lo, hi = wilson(successes, n)
+    return {"successes": successes, "trials": n, "rate": successes / n if n else None,
+            "ci95": [round(lo, 4), round(hi, 4)]}
+
+
+def _distribution(values: list[float]) -> dict[str, float]:
+    a = np.asarray(values, dtype=float)
+    return {"n": int(a.size), "mean": round(float(a.mean()), 3),
+            "p10": round(float(np.percentile(a, 10)), 3),
+            "median": round(float(np.median(a)), 3),
+            "p90": round(float(np.percentile(a, 90)), 3), "max": round(float(a.max()), 3)}
+
+
+def failed_phase(summary: dict[str, Any]) -> str:
+    """Where a trial failed: the first phase not ok, else ``"bounds"`` (every phase ran but
+    the ground truth was outside a bound or the task), ``""`` if it succeeded."""
+    if summary.get("success"):
+        return ""
+    for phase in summary.get("phases", []):
+        if phase.get("ok") is not True:
+            return phase["name"]
+    return "bounds"
+
+
+def aggregate(summaries: Iterable[dict[str, Any]], phases: Iterable[str]) -> dict[str, Any]:
+    """What the trials add up to (module doc); ``phases`` are the task's, in order."""
+    runs = list(summaries)
+    phases = list(phases)
+    out: dict[str, Any] = {"trials": len(runs),
+                           "overall": _rate(sum(1 for s in runs if s.get("success")), len(runs)),
+                           "phases": {}, "failures": {}}
+    for name in phases:
+        reached = [p for s in runs for p in s.get("phases", []) if p["name"] == name]
+        ok = [p for p in reached if p.get("ok") is True]
+        errors = [p["end_error"] for p in ok if p.get("end_error")]
+        entry: dict[str, Any] = {"reached": len(reached), **_rate(len(ok), len(reached))}
+        entry["end_error"] = {k: _distribution([e[k] for e in errors]) for k in ERROR_KEYS
+                              if errors}
+        if name in PHASE_BOUNDS and errors:
+            lat, ang = PHASE_BOUNDS[name]
+            inside = sum(1 for e in errors if e["lateral_mm"] <= lat
+                         and max(e["roll_deg"], e["pitch_deg"], e["yaw_deg"]) <= ang)
+            entry["within_bound"] = {"lateral_mm": lat, "angle_deg": ang, **_rate(inside, len(errors))}
+        out["phases"][name] = entry
+    by_phase = Counter(failed_phase(s) for s in runs if not s.get("success"))
+    reasons = Counter(s.get("failure") or "unknown" for s in runs if not s.get("success"))
+    out["failures"] = {"by_phase": dict(by_phase.most_common()),
+                       "by_reason": dict(reasons.most_common())}
+    wall = [s["wall_time_s"] for s in runs if "wall_time_s" in s]
+    out["wall_time_s"] = _distribution(wall) if wall else None
+    return out
+
+
+# ------------------------------------------------------------------ plotting
+def write_plots(result: dict[str, Any], summaries: list[dict[str, Any]], out_dir: Path,
+                title: str) -> list[Path]:
+    """``end_error.png`` (per phase, against the paper's bound) and ``failures.png``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    phases = list(result["phases"])
+    paths = []
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for ax, key, unit, bound_index in ((axes[0], "lateral", "mm", 0), (axes[1], "angle", "°", 1)):
+        for i, name in enumerate(phases):
+            vals = []
+            for s in summaries:
+                for p in s.get("phases", []):
+                    if p["name"] == name and p.get("ok") and p.get("end_error"):
+                        e = p["end_error"]
+                        vals.append(e["lateral_mm"] if key == "lateral" else
+                                    max(e["roll_deg"], e["pitch_deg"], e["yaw_deg"]))
+            if vals:
+                jitter = np.random.default_rng(i).uniform(-0.15, 0.15, len(vals))
+                ax.scatter(np.full(len(vals), i) + jitter, vals, s=12, alpha=0.6)
+                ax.boxplot([vals], positions=[i], widths=0.5, showfliers=False)
+            if name in PHASE_BOUNDS:
+                b = PHASE_BOUNDS[name][bound_index]
+                ax.hlines(b, i - 0.4, i + 0.4, colors="crimson", linestyles="--",
+                          label="paper's bound" if i == 0 else None)
+        ax.set_xticks(range(len(phases)), [p.replace("_", " ") for p in phases])
+        ax.set_ylabel(f"end error, {key} ({unit}, ground truth)")
+        ax.set_yscale("symlog", linthresh=1.0)
+        ax.set_ylim(bottom=0.0)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right")
+    fig.suptitle(f"{title}: end error per phase ({result['trials']} trials)")
+    fig.tight_layout()
+    paths.append(out_dir / "end_error.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6.5, 3.6))
+    labels = phases + ["bounds"]
+    counts = [result["failures"]["by_phase"].get(name, 0) for name in labels]
+    ax.bar(range(len(labels)), counts, color="indianred")
+    ax.set_xticks(range(len(labels)), [p.replace("_", " ") for p in labels])
+    ax.set_ylabel("failed trials")
+    overall = result["overall"]
+    ax.set_title(f"{title}: failures by phase; success {overall['successes']}/{overall['trials']}")
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    paths.append(out_dir / "failures.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    return paths
+
+
+def evaluate(scenario_path: str, trials: int, transport: str, jobs: int, out_dir: Path,
+             record: bool = False,
+             on_result: Callable[[dict[str, Any], int, int], None] | None = None
+             ) -> dict[str, Any]:
+    """Run the trials, write ``eval.json`` and the plots into ``out_dir``; the aggregate."""
+    from physics.scenario import load_scenario
+
+    scenario = load_scenario(scenario_path)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
+    summaries = run_trials(scenario_path, trials, transport, jobs, out_dir, record, on_result)
+    wall = time.monotonic() - t0
+    phases = scenario.task.phases if scenario.task.kind == "dock" else ()
+    result = {"scenario": scenario.name, "scenario_path": scenario_path, "seed": scenario.seed,
+              "transport": transport, "jobs": jobs,
+              "spreads": {"joint_jitter_deg": scenario.evaluation.joint_jitter_deg,
+                          "frame_jitter_mm": scenario.evaluation.frame_jitter_mm,
+                          "frame_jitter_deg": scenario.evaluation.frame_jitter_deg},
+              **aggregate(summaries, phases),
+              "eval_wall_time_s": round(wall, 2),
+              "trials_per_minute": round(trials / wall * 60.0, 2),
+              "per_trial": [{"trial": s["trial"], "seed": s["seed"], "success": s["success"],
+                             "failure": s.get("failure", ""),
+                             "failed_phase": failed_phase(s)} for s in summaries]}
+    (out_dir / "eval.json").write_text(json.dumps(result, indent=2))
+    result["plots"] = [str(p) for p in write_plots(result, summaries, out_dir, scenario.name)]
+    return result
