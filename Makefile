@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 export MUJOCO_GL ?= egl
 
-.PHONY: demo test bench proto clean
+.PHONY: demo test bench paper proto clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -26,6 +26,10 @@ bench: $(STAMP)
 	$(PY) bench/ik.py
 	$(PY) bench/loop_latency.py
 	$(PY) bench/medium_range.py
+
+# The paper's results, reproduced: 100 trials of every shipped scenario (about half an hour).
+paper: $(STAMP)
+	$(VENV)/bin/polybot paper --trials 100 --readme README.md
 
 # Regenerate the protobuf code after editing bus/proto/polybot.proto.
 proto: $(STAMP)

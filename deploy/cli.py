@@ -64,6 +64,17 @@ def _parser() -> argparse.ArgumentParser:
                     help="evaluation folder (default: runs/eval-<scenario>-<time>)")
     ev.add_argument("--record", action="store_true", help="keep each trial's log.mcap")
 
+    pap = sub.add_parser("paper", help="reproduce the paper's results as a table "
+                         "(DIR/paper.md, paper.json); --readme splices it into the README")
+    pap.add_argument("--trials", type=int, default=100, help="trials per shipped scenario")
+    pap.add_argument("--seeds", type=int, default=20, help="sampled plates per medium-range row")
+    pap.add_argument("--quick", action="store_true",
+                     help="a reduced run: 1 trial a scenario, 3 chain sizes, 4 seeds (every row, fast)")
+    pap.add_argument("--jobs", type=int, default=None, help="trials at once (default: CPUs)")
+    pap.add_argument("--out", type=Path, default=Path("runs/paper"))
+    pap.add_argument("--readme", type=Path, default=None,
+                     help="README to update between its <!-- paper:begin/end --> markers")
+
     ren = sub.add_parser("render", help="PNG snapshots of a run's key moments and an animated "
                          "GIF, from its log.mcap (MuJoCo offscreen: MUJOCO_GL=egl or osmesa)")
     ren.add_argument("run_dir", type=Path, help="a run folder written by `polybot run`")
@@ -168,6 +179,26 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_paper(args: argparse.Namespace) -> int:
+    import os
+
+    from deploy.paper import reproduce, table_rows, write_table
+
+    trials, seeds = (1, 4) if args.quick else (args.trials, args.seeds)
+    sizes = (4, 8, 16) if args.quick else (4, 8, 12, 16, 24, 32, 48)
+    if trials < 1 or seeds < 1:
+        raise PolybotError("--trials and --seeds must be at least 1")
+    command = "polybot paper" + (" --quick" if args.quick else f" --trials {trials}")
+    result = reproduce(trials, sizes, seeds, args.jobs or os.cpu_count() or 1, args.out,
+                       say=lambda text: print(text, file=sys.stderr, flush=True))
+    path = write_table(result, args.out, command, args.readme)
+    for what, paper, ours, _ in table_rows(result, command):
+        print(f"- {what}: {ours}  (paper: {paper})")
+    print(f"table: {path}" + (f"; README updated: {args.readme}" if args.readme else "")
+          + f"; {result['wall_time_s']:.0f} s")
+    return 0
+
+
 def _cmd_render(args: argparse.Namespace) -> int:
     from deploy.render import plot_run, read_run, render_run
 
@@ -223,6 +254,8 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_eval(args)
         if args.command == "render":
             return _cmd_render(args)
+        if args.command == "paper":
+            return _cmd_paper(args)
         return _cmd_inspect(args)
     except RunError as err:  # the input was fine; the run could not finish
         print(f"polybot: run failed: {err}", file=sys.stderr)

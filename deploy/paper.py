@@ -1,0 +1,314 @@
+"""The paper's results, reproduced (``polybot paper``, ``make paper``).
+
+One function a row; each returns what the paper says, what we measured and
+the command that makes it, and :func:`write_table` puts the rows into
+``paper.md`` (and, asked, between the README's ``paper`` markers):
+
+* end-point error after long range against the number of modules, planar
+  (G2) and 3-D (G3, twisted), with a fitted power law: IK on the nominal
+  model from the sensed angles, then the truth of the MuJoCo model with the
+  trial's encoder bias, backlash and slop (``physics/variation.py``);
+* G2 medium range with default part variation: computed offset against
+  centering (sampled plates, noise, the A/D);
+* G3: computed offset's error against the gap (usable band), centering's
+  end distance (from the G3 scenario's trials);
+* pins pressed near the tolerance edge with and without wiggling;
+* full-task success of every shipped scenario (``polybot eval``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coordinator import medium_range as mr
+from physics import optics as o
+
+MM, DEG = 1e-3, math.pi / 180
+AMBIENT = 60.0
+
+
+def random_offset(rng: np.random.Generator, gap_m: float) -> np.ndarray:
+    p = o.aligned_offset(gap_m)
+    p[1:3] = rng.uniform(-0.004, 0.004, 2)
+    p[3:] += np.radians(rng.uniform(-5, 5, 3))
+    return p
+
+
+def readings(gen: str, p: np.ndarray, plates, rng: np.random.Generator, both: bool) -> np.ndarray:
+    if gen == "G3" and both:   # centering on G3 uses both plates' slots
+        clean = np.concatenate([o.facing_readings("G3", p, *plates, emitting_plate=k)
+                                for k in (1, 2)])
+    else:
+        clean = o.facing_readings(gen, p, *plates)
+    return o.ambient_subtracted(clean, AMBIENT, AMBIENT, rng).astype(float)
+
+
+def clear_of_contact(p: np.ndarray) -> np.ndarray:
+    """Plate 2 cannot pass through plate 1: push it back until its rim is clear."""
+    rim = np.array([[0.0, sy * 0.0225, sz * 0.0225, 1.0] for sy in (-1, 0, 1)
+                    for sz in (-1, 0, 1) if (sy, sz) != (0, 0)])
+    lowest = (o.offset_transform(p) @ rim.T)[0].min()
+    if lowest < 0:
+        p = p.copy()
+        p[0] -= lowest
+    return p
+
+
+def errors(p: np.ndarray, truth: np.ndarray) -> tuple[float, float, float]:
+    e = p - truth
+    return float(np.linalg.norm(e[:3]) / MM), float(math.hypot(e[1], e[2]) / MM), \
+        float(np.max(np.abs(e[3:])) / DEG)
+
+
+def computed_offset(gen: str, seeds: range) -> dict:
+    gaps = (28.0, 34.0, 40.0) if gen == "G2" else (15.0, 25.0, 35.0)
+    rows = []
+    for seed in seeds:
+        rng = np.random.default_rng(seed)
+        plates = o.PlateOptics.sample(gen, rng), o.PlateOptics.sample(gen, rng)
+        for gap in gaps:
+            truth = random_offset(rng, gap * MM)
+            est = mr.estimate_offset(gen, readings(gen, truth, plates, rng, both=False),
+                                     ambient=AMBIENT)
+            full, _, angle = errors(est.offset, truth)
+            rows.append((est.converged, full, angle))
+    r = np.array(rows)
+    usable = (r[:, 0] == 1) & (r[:, 1] < 5.0) & (r[:, 2] < 15.0)
+    return {"trials": len(r), "usable": round(float(usable.mean()), 3),
+            "converged": round(float(r[:, 0].mean()), 3),
+            "median_translation_mm": round(float(np.median(r[:, 1])), 2),
+            "median_angle_deg": round(float(np.median(r[:, 2])), 2)}
+
+
+def centering(gen: str, seeds: range, start_gap_m: float, steps: int = 60) -> dict:
+    docked = o.aligned_offset(0.0)
+    rows = []
+    for seed in seeds:
+        rng = np.random.default_rng(seed)
+        plates = o.PlateOptics.sample(gen, rng), o.PlateOptics.sample(gen, rng)
+        p = clear_of_contact(random_offset(rng, start_gap_m))
+        gap_estimate = start_gap_m if gen == "G2" else None   # G2 readings cannot tell the gap
+        for _ in range(steps):
+            st = mr.centering_step(gen, readings(gen, p, plates, rng, both=True),
+                                   gap=gap_estimate, ambient=AMBIENT)
+            move = st.step_scale * st.delta
+            p = clear_of_contact(p + move)
+            if gap_estimate is not None:
+                gap_estimate += move[0]
+        full, lateral, angle = errors(p, docked)
+        rows.append((p[0] / MM, full, lateral, angle))
+    r = np.array(rows)
+    within = (r[:, 2] < 3.0) & (r[:, 3] < 8.0)
+    return {"trials": len(r), "start_gap_mm": start_gap_m / MM,
+            "within_3mm_8deg": round(float(within.mean()), 3),
+            "median_end_gap_mm": round(float(np.median(r[:, 0])), 2),
+            "median_from_docked_mm": round(float(np.median(r[:, 1])), 2),
+            "median_lateral_mm": round(float(np.median(r[:, 2])), 2),
+            "median_angle_deg": round(float(np.median(r[:, 3])), 2)}
+
+
+# --------------------------------------------------------- long-range growth
+def _chain_raw(n: int, planar: bool, seed: int) -> dict[str, Any]:
+    return {"robot": "paper", "generation": "G2" if planar else "G3", "planar": planar,
+            "seed": seed, "chain": [{"name": "arm", "links": ["segment"] * n,
+                                     "alpha_deg": [0 if planar or i % 2 else 90
+                                                   for i in range(n - 1)]}],
+            "task": {"kind": "scripted_motion"}}
+
+
+def long_range_error(n: int, planar: bool, trials: int, seed: int = 0) -> dict[str, Any]:
+    """End-point error (mm) of the long-range step for an ``n``-segment chain.
+
+    Per trial: the chain's own hardware (seeded), a random reachable goal
+    for the tip face (the nominal FK of angles within +-60 degrees), IK on
+    the nominal model (what the coordinator knows), the joints driven to it
+    as the firmware would (its encoders read true + bias; the gearbox play
+    leaves a random part of the backlash), and the tip measured on the
+    MuJoCo model with the connections' slop.
+    """
+    import mujoco
+
+    from coordinator.kinematics import DHChain, solve_ik
+    from physics.model import build_model
+    from physics.scenario import parse_scenario
+    from physics.variation import module_hardware
+
+    ends, converged = [], 0
+    for t in range(trials):
+        scenario = parse_scenario(_chain_raw(n, planar, seed * 1000 + t))
+        topo = [("segment", link.module_id, link.alpha_deg) for link in scenario.chains[0].links]
+        chain = DHChain.from_topology(topo, scenario.generation.length)
+        rng = np.random.default_rng([seed, n, t, 0x9A9E])
+        goal = chain.fk(rng.uniform(-1, 1, n) * math.radians(60))
+        result = solve_ik(chain, goal, np.zeros(n), mode="planar" if planar else "pose")
+        converged += bool(result.converged)
+        hw = module_hardware(scenario)
+        built = build_model(scenario)
+        data = mujoco.MjData(built.model)
+        for m, theta in zip(chain.module_ids, result.theta):
+            play = rng.uniform(-0.5, 0.5) * hw[m].backlash_rad
+            data.qpos[built.index.joint_qpos[m]] = theta - hw[m].encoder_bias_rad + play
+        mujoco.mj_kinematics(built.model, data)
+        tip = data.site_xpos[built.index.plate_sites[(chain.module_ids[-1], 1)]]
+        ends.append(float(np.linalg.norm(tip - goal[:3, 3])) * 1000.0)
+    e = np.array(ends)
+    return {"modules": n, "trials": trials, "ik_converged": converged,
+            "median_mm": round(float(np.median(e)), 2), "p90_mm": round(float(np.percentile(e, 90)), 2),
+            "mean_mm": round(float(e.mean()), 2)}
+
+
+def growth_law(rows: list[dict[str, Any]]) -> dict[str, float]:
+    """Fit median error = a * n^b by least squares in log-log."""
+    n = np.log([r["modules"] for r in rows])
+    e = np.log([max(r["median_mm"], 1e-6) for r in rows])
+    b, log_a = np.polyfit(n, e, 1)
+    return {"a_mm": round(float(math.exp(log_a)), 3), "exponent": round(float(b), 2)}
+
+
+# -------------------------------------------------- G3 computed-offset band
+def g3_offset_by_gap(gaps_mm: tuple[float, ...], seeds: range) -> list[dict[str, Any]]:
+    """Computed offset's error on G3 at each gap (sampled plates, noise, the A/D)."""
+    out = []
+    for gap in gaps_mm:
+        rows = []
+        for seed in seeds:
+            rng = np.random.default_rng([seed, int(gap * 10)])
+            plates = o.PlateOptics.sample("G3", rng), o.PlateOptics.sample("G3", rng)
+            truth = random_offset(rng, gap * MM)
+            est = mr.estimate_offset("G3", readings("G3", truth, plates, rng, both=False),
+                                     ambient=AMBIENT)
+            full, _, angle = errors(est.offset, truth)
+            rows.append((est.converged, full, angle))
+        r = np.array(rows)
+        usable = (r[:, 0] == 1) & (r[:, 1] < 5.0) & (r[:, 2] < 15.0)
+        out.append({"gap_mm": gap, "usable": round(float(usable.mean()), 3),
+                    "median_translation_mm": round(float(np.median(r[:, 1])), 2)})
+    return out
+
+
+# --------------------------------------------------------------- the pins
+def latch_near_edge(presses: int, wiggles: int = 5) -> dict[str, Any]:
+    """Seat rate of pins pressed at 2.6 mm and 4 degrees, one press against wiggling."""
+    from physics.latch import CaptureModel, MatingError
+
+    cap = CaptureModel()
+    edge = MatingError.ideal(lateral_m=2.6 * MM, tilt_rad=4 * DEG)
+    single = sum(cap.press(edge, 10.0, np.random.default_rng(s)).seated for s in range(presses))
+    wiggled = sum(cap.press(edge, 10.0, np.random.default_rng(s), wiggles=wiggles).seated
+                  for s in range(presses))
+    return {"presses": presses, "wiggles": wiggles, "single_press": round(single / presses, 3),
+            "wiggled": round(wiggled / presses, 3)}
+
+
+# ---------------------------------------------------------------- the table
+SHIPPED = ("g2_grow_arm", "g2_long_range_24", "g3_dock_7_1", "g3_dock_3d", "loop_close")
+
+
+def reproduce(trials: int, sizes: tuple[int, ...], seeds: int, jobs: int, out_dir: Path,
+              say: Callable[[str], None] = print) -> dict[str, Any]:
+    """Every row (module doc); ``trials`` per shipped scenario, ``seeds`` plate samples."""
+    from deploy.evaluation import evaluate
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
+    result: dict[str, Any] = {"trials_per_scenario": trials, "seeds": seeds}
+    say("long-range end error against the number of modules ...")
+    growth = {}
+    for planar in (True, False):
+        rows = [long_range_error(n, planar, max(3, seeds // 2)) for n in sizes]
+        growth["planar" if planar else "3d"] = {"rows": rows, "fit": growth_law(rows)}
+    result["long_range_growth"] = growth
+    say("medium range on sampled plates ...")
+    seed_range = range(seeds)
+    result["g2_medium"] = {"computed_offset": computed_offset("G2", seed_range),
+                           "centering": centering("G2", seed_range, 0.032)}
+    result["g3_offset_by_gap"] = g3_offset_by_gap((50, 40, 30, 20, 15, 10, 7, 5), seed_range)
+    result["latch_near_edge"] = latch_near_edge(max(200, seeds * 50))
+    scenarios = {}
+    for name in SHIPPED:
+        say(f"{name}: {trials} trials ...")
+        ev = evaluate(f"scenarios/{name}.toml", trials, "local", jobs, out_dir / name)
+        scenarios[name] = {"overall": ev["overall"], "phases": {
+            k: {"successes": v["successes"], "trials": v["trials"],
+                "end_error": v.get("end_error", {})} for k, v in ev["phases"].items()},
+            "failures": ev["failures"], "trials_per_minute": ev["trials_per_minute"]}
+    result["scenarios"] = scenarios
+    result["wall_time_s"] = round(time.monotonic() - t0, 1)
+    (out_dir / "paper.json").write_text(json.dumps(result, indent=2))
+    return result
+
+
+def _pct(rate: float | None) -> str:
+    return "-" if rate is None else f"{100 * rate:.0f} %"
+
+
+def table_rows(r: dict[str, Any], command: str) -> list[tuple[str, str, str, str]]:
+    """(what, the paper, ours, command) rows of the README's paper table."""
+    rows = []
+    for key, label in (("planar", "planar G2"), ("3d", "3-D G3, twisted")):
+        g = r["long_range_growth"][key]
+        pts = ", ".join(f"{x['modules']}: {x['median_mm']:.1f}" for x in g["rows"])
+        rows.append((f"long-range end error against modules, {label} (median mm)",
+                     "grows about linearly with the number of modules (III-A, first order)",
+                     f"{pts}; fit {g['fit']['a_mm']:.2f} mm x n^{g['fit']['exponent']:.2f}", command))
+    co, ce = r["g2_medium"]["computed_offset"], r["g2_medium"]["centering"]
+    rows.append(("G2 medium range, default part variation",
+                 "computed offset failed; centering worked (III-D)",
+                 f"computed offset usable (within 5 mm, 15°) {_pct(co['usable'])}; centering "
+                 f"within 3 mm / 8° {_pct(ce['within_3mm_8deg'])}", command))
+    band = r["g3_offset_by_gap"]
+    usable = [b["gap_mm"] for b in band if b["usable"] >= 0.5]
+    per_gap = ", ".join(f"{b['gap_mm']:g}: {_pct(b['usable'])}" for b in band)
+    g3 = r["scenarios"].get("g3_dock_7_1", {}).get("phases", {}).get("medium_range", {})
+    cen = g3.get("end_error", {}).get("translation_mm", {})
+    rows.append(("G3 computed offset by gap (usable share, gap mm)",
+                 "usable from 50 down to about 10 mm (IV-B)",
+                 f"{per_gap}; usable (>= 50 %) {min(usable):g}-{max(usable):g} mm" if usable
+                 else per_gap, command))
+    rows.append(("G3 centering, end distance from docked (g3_dock_7_1 trials)",
+                 "to about 1 mm (IV-D)",
+                 f"median {cen.get('median', float('nan')):.1f} mm, 90 % within "
+                 f"{cen.get('p90', float('nan')):.1f} mm" if cen else "-", command))
+    le = r["latch_near_edge"]
+    rows.append(("pins pressed at 2.6 mm / 4° (near the 3 mm / 8° edge)",
+                 "wiggling greatly increased the chance of a secure dock (III-C)",
+                 f"seated {_pct(le['single_press'])} with one press, {_pct(le['wiggled'])} with "
+                 f"{le['wiggles']} wiggles", command))
+    for name, s in r["scenarios"].items():
+        o_ = s["overall"]
+        rows.append((f"full task, `{name}` ({o_['trials']} trials)", "-",
+                     f"{o_['successes']}/{o_['trials']} = {_pct(o_['rate'])} "
+                     f"(95 % CI {100 * o_['ci95'][0]:.0f}-{100 * o_['ci95'][1]:.0f} %)",
+                     f"polybot eval scenarios/{name}.toml --trials {o_['trials']}"))
+    return rows
+
+
+BEGIN, END = "<!-- paper:begin -->", "<!-- paper:end -->"
+
+
+def write_table(r: dict[str, Any], out_dir: Path, command: str, readme: Path | None = None
+                ) -> Path:
+    """``paper.md``, and the same table between the README's markers if asked."""
+    lines = ["| what | the paper | ours | command |", "|---|---|---|---|"]
+    lines += [f"| {a} | {b} | {c} | `{d}` |" for a, b, c, d in table_rows(r, command)]
+    table = "\n".join(lines) + "\n"
+    path = out_dir / "paper.md"
+    path.write_text(table)
+    if readme is not None:
+        text = readme.read_text()
+        if BEGIN not in text or END not in text:
+            from bus.errors import PolybotError
+
+            raise PolybotError(f"{readme}: no {BEGIN} ... {END} markers; add them where the "
+                               "table goes")
+        head, rest = text.split(BEGIN, 1)
+        _, tail = rest.split(END, 1)
+        readme.write_text(f"{head}{BEGIN}\n{table}{END}{tail}")
+    return path
