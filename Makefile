@@ -26,6 +26,8 @@ bench: $(STAMP)
 	$(PY) bench/ik.py
 	$(PY) bench/loop_latency.py
 	$(PY) bench/medium_range.py
+	$(PY) bench/eval_throughput.py
+	$(PY) bench/process_memory.py
 
 # The paper's results, reproduced: 100 trials of every shipped scenario (about half an hour).
 paper: $(STAMP)

@@ -6,9 +6,10 @@ Two processes on loopback, joined by a Zenoh router this script starts:
 
 * the *modules* (this process) publish, every period, the two docking
   faces' IR sample sets of the G3 seven-to-one scenario (values from the
-  optics model for a face 25 mm out and a little off centre, plus the
-  joint states), then wait for the joint command to the moving chain's
-  last module, and time it;
+  optics model for the moving face where long range leaves it, 2 mm off
+  centre), then wait for the joint command to the moving chain's last
+  module, and time it (a cycle whose command is not back within 1 s counts
+  as lost);
 * the *coordinator* (a spawned process) is the real docking task
   (``coordinator.docking.Dock``) in medium range: on each complete pair of
   sets it assembles the readings, takes the centering step, solves the

@@ -1,13 +1,13 @@
 """Lockstep real-time factor against chain length and transport (prints JSON).
 
-    python bench/realtime_factor.py [--sim-s 30] [--sizes 7,24,48] [--transports local,zenoh]
+    python bench/realtime_factor.py [--sim-s 30] [--sizes 7,24,48,100] [--transports local,zenoh]
 
 Each case is a planar G2 chain (the demo's chain with 7 segments) that moves
 its joints and then holds for the rest of ``--sim-s`` simulated seconds.
 ``steady_rtf`` is sim time over the physics server's own wall time (start-up
 excluded); ``overall_rtf`` divides by the whole run's wall time.
-Goals (issue 2, 2 cores): zenoh >= 10x with 7 segments and >= 3x with 24;
-local >= 30x with 7.
+Goals (2 cores): zenoh >= 10x with 7 segments, >= 3x with 24 and >= 1x
+with 100 (issues 2 and 5); local >= 30x with 7.
 """
 
 from __future__ import annotations
@@ -49,10 +49,13 @@ max_speed_deg_s = 30
     return path
 
 
+GOALS = {("zenoh", 7): 10.0, ("zenoh", 24): 3.0, ("zenoh", 100): 1.0, ("local", 7): 30.0}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sim-s", type=float, default=30.0)
-    p.add_argument("--sizes", default="7,24,48")
+    p.add_argument("--sizes", default="7,24,48,100")
     p.add_argument("--transports", default="local,zenoh")
     args = p.parse_args()
     results = []
@@ -72,6 +75,9 @@ def main() -> None:
                        "steady_rtf": round(steady, 2),
                        "overall_rtf": round(s["real_time_factor"], 2),
                        "success": s["success"]}
+                goal = GOALS.get((transport, n))
+                if goal is not None:
+                    row.update(goal_rtf=goal, meets_goal=steady >= goal)
                 print(json.dumps(row), file=sys.stderr)
                 results.append(row)
     print(json.dumps({"benchmark": "realtime_factor", "cpus": os.cpu_count(),

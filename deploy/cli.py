@@ -1,7 +1,8 @@
 """The ``polybot`` command line.
 
-Exit status: 0 the mission succeeded, 1 it failed (the summary says where),
-2 bad input (one line on stderr naming what is wrong and the fix).
+Exit status: 0 the mission succeeded (``eval``, ``paper``: the trials ran, whatever
+their outcome), 1 it failed (the summary says where), 2 bad input (one line on
+stderr naming what is wrong and the fix).
 """
 
 from __future__ import annotations
@@ -67,7 +68,9 @@ def _parser() -> argparse.ArgumentParser:
     pap = sub.add_parser("paper", help="reproduce the paper's results as a table "
                          "(DIR/paper.md, paper.json); --readme splices it into the README")
     pap.add_argument("--trials", type=int, default=100, help="trials per shipped scenario")
-    pap.add_argument("--seeds", type=int, default=20, help="sampled plates per medium-range row")
+    pap.add_argument("--seeds", type=int, default=20,
+                     help="sampled plates per medium-range row (half as many chains per size "
+                     "for the long-range growth)")
     pap.add_argument("--quick", action="store_true",
                      help="a reduced run: 1 trial a scenario, 3 chain sizes, 4 seeds (every row, fast)")
     pap.add_argument("--jobs", type=int, default=None, help="trials at once (default: CPUs)")
@@ -147,7 +150,10 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from physics.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)       # bad input stops here, before any trial
-    jobs = args.jobs or os.cpu_count() or 1
+    jobs = args.jobs if args.jobs is not None else os.cpu_count() or 1
+    if args.trials < 1 or jobs < 1:
+        raise PolybotError(f"--trials {args.trials} --jobs {jobs}: both must be at least 1; "
+                           "pass e.g. --trials 20 --jobs 2")
     out = args.out or Path("runs") / f"eval-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     print(f"polybot eval: {scenario.name}, {args.trials} trials over {args.transport}, "
           f"{jobs} at once, seed {scenario.seed}", file=sys.stderr)
@@ -184,12 +190,18 @@ def _cmd_paper(args: argparse.Namespace) -> int:
 
     from deploy.paper import reproduce, table_rows, write_table
 
+    from deploy.paper import check_readme
+
     trials, seeds = (1, 4) if args.quick else (args.trials, args.seeds)
     sizes = (4, 8, 16) if args.quick else (4, 8, 12, 16, 24, 32, 48)
-    if trials < 1 or seeds < 1:
-        raise PolybotError("--trials and --seeds must be at least 1")
-    command = "polybot paper" + (" --quick" if args.quick else f" --trials {trials}")
-    result = reproduce(trials, sizes, seeds, args.jobs or os.cpu_count() or 1, args.out,
+    jobs = args.jobs if args.jobs is not None else os.cpu_count() or 1
+    if trials < 1 or seeds < 1 or jobs < 1:
+        raise PolybotError("--trials, --seeds and --jobs must be at least 1")
+    if args.readme is not None:
+        check_readme(args.readme)                 # before the long run, not after it
+    command = "polybot paper" + (" --quick" if args.quick else
+                                 f" --trials {trials} --seeds {seeds}")
+    result = reproduce(trials, sizes, seeds, jobs, args.out,
                        say=lambda text: print(text, file=sys.stderr, flush=True))
     path = write_table(result, args.out, command, args.readme)
     for what, paper, ours, _ in table_rows(result, command):

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import multiprocessing as mp
 import time
 from collections import Counter
@@ -25,13 +26,14 @@ from typing import Any
 import numpy as np
 
 from bus.errors import PolybotError
+from deploy.supervisor import ACQUISITION, MEDIUM_BOUNDS
 from physics.trial import trial_scenario
 
 Z95 = 1.959963984540054    # two-sided 95 % normal quantile
 ERROR_KEYS = ("translation_mm", "lateral_mm", "gap_mm", "roll_deg", "pitch_deg", "yaw_deg")
-# The paper's bounds at the end of each phase (brief, section 5): lateral mm, angle degrees.
-PHASE_BOUNDS = {"long_range": (30.0, 40.0), "medium_range": (3.0, 8.0),
-                "short_range": (3.0, 8.0)}
+# The bounds at the end of each phase, as the supervisor judges them (brief, section 5).
+PHASE_BOUNDS = {"long_range": ACQUISITION, "medium_range": MEDIUM_BOUNDS,
+                "short_range": MEDIUM_BOUNDS}
 
 
 # ------------------------------------------------------------------ running
@@ -53,18 +55,26 @@ def run_trial(job: TrialJob) -> dict[str, Any]:
     logging.basicConfig(level=logging.ERROR)
     scenario = trial_scenario(load_scenario(job.scenario_path), job.index)
     out = Path(job.out_dir)
-    if job.transport == "local":
-        from deploy.local_run import run_local
+    try:
+        if job.transport == "local":
+            from deploy.local_run import run_local
 
-        result = run_local(scenario, "lockstep", out, record=job.record)
-    else:
-        from deploy.launcher import run_zenoh
+            result = run_local(scenario, "lockstep", out, record=job.record)
+        else:
+            from deploy.launcher import run_zenoh
 
-        result = run_zenoh(scenario, "lockstep", out, scenario_path=job.scenario_path,
-                           record=job.record)
-    summary = dict(result.summary)
+            result = run_zenoh(scenario, "lockstep", out, scenario_path=job.scenario_path,
+                               record=job.record)
+        summary = dict(result.summary)
+    except Exception as err:   # noqa: BLE001 - one broken trial is a failed trial, not a lost eval
+        summary = {"seed": scenario.seed, "success": False, "phases": [],
+                   "failure": f"the trial could not run: {type(err).__name__}: {err}"}
     summary["trial"] = job.index
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    except OSError:
+        pass    # eval.json still has it (per_trial)
     return summary
 
 
@@ -115,15 +125,22 @@ def _distribution(values: list[float]) -> dict[str, float]:
             "p90": round(float(np.percentile(a, 90)), 3), "max": round(float(a.max()), 3)}
 
 
-def failed_phase(summary: dict[str, Any]) -> str:
-    """Where a trial failed: the first phase not ok, else ``"bounds"`` (every phase ran but
-    the ground truth was outside a bound or the task), ``""`` if it succeeded."""
+def failed_phase(summary: dict[str, Any], phases: Iterable[str] = ()) -> str:
+    """Where a trial failed: the first of ``phases`` (the task's) that did not end ok or
+    never ran; else ``"bounds"`` (every phase ran, but the ground truth was past a bound
+    or against the task); ``""`` if it succeeded."""
     if summary.get("success"):
         return ""
-    for phase in summary.get("phases", []):
-        if phase.get("ok") is not True:
-            return phase["name"]
+    ran = {p["name"]: p for p in summary.get("phases", [])}
+    for name in list(phases) or list(ran):
+        if name not in ran or ran[name].get("ok") is not True:
+            return name
     return "bounds"
+
+
+def reason_kind(failure: str) -> str:
+    """A failure text with its measured numbers taken out, so that like failures count together."""
+    return re.sub(r"-?\d+(\.\d+)?", "#", failure or "unknown")
 
 
 def aggregate(summaries: Iterable[dict[str, Any]], phases: Iterable[str]) -> dict[str, Any]:
@@ -134,20 +151,21 @@ def aggregate(summaries: Iterable[dict[str, Any]], phases: Iterable[str]) -> dic
                            "overall": _rate(sum(1 for s in runs if s.get("success")), len(runs)),
                            "phases": {}, "failures": {}}
     for name in phases:
+        # Rates are of the trials that reached the phase; errors of every phase that ended
+        # (ok or not), so the worst cases stay in the distribution.
         reached = [p for s in runs for p in s.get("phases", []) if p["name"] == name]
         ok = [p for p in reached if p.get("ok") is True]
-        errors = [p["end_error"] for p in ok if p.get("end_error")]
+        errors = [p["end_error"] for p in reached if p.get("end_error")]
         entry: dict[str, Any] = {"reached": len(reached), **_rate(len(ok), len(reached))}
         entry["end_error"] = {k: _distribution([e[k] for e in errors]) for k in ERROR_KEYS
                               if errors}
         if name in PHASE_BOUNDS and errors:
-            lat, ang = PHASE_BOUNDS[name]
-            inside = sum(1 for e in errors if e["lateral_mm"] <= lat
-                         and max(e["roll_deg"], e["pitch_deg"], e["yaw_deg"]) <= ang)
-            entry["within_bound"] = {"lateral_mm": lat, "angle_deg": ang, **_rate(inside, len(errors))}
+            bound = PHASE_BOUNDS[name]
+            inside = sum(1 for e in errors if all(e[k] <= v for k, v in bound.items()))
+            entry["within_bound"] = {**bound, **_rate(inside, len(errors))}
         out["phases"][name] = entry
-    by_phase = Counter(failed_phase(s) for s in runs if not s.get("success"))
-    reasons = Counter(s.get("failure") or "unknown" for s in runs if not s.get("success"))
+    by_phase = Counter(failed_phase(s, phases) for s in runs if not s.get("success"))
+    reasons = Counter(reason_kind(s.get("failure", "")) for s in runs if not s.get("success"))
     out["failures"] = {"by_phase": dict(by_phase.most_common()),
                        "by_reason": dict(reasons.most_common())}
     wall = [s["wall_time_s"] for s in runs if "wall_time_s" in s]
@@ -167,12 +185,12 @@ def write_plots(result: dict[str, Any], summaries: list[dict[str, Any]], out_dir
     phases = list(result["phases"])
     paths = []
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    for ax, key, unit, bound_index in ((axes[0], "lateral", "mm", 0), (axes[1], "angle", "°", 1)):
+    for ax, key, unit in ((axes[0], "lateral", "mm"), (axes[1], "angle", "°")):
         for i, name in enumerate(phases):
             vals = []
             for s in summaries:
                 for p in s.get("phases", []):
-                    if p["name"] == name and p.get("ok") and p.get("end_error"):
+                    if p["name"] == name and p.get("end_error"):
                         e = p["end_error"]
                         vals.append(e["lateral_mm"] if key == "lateral" else
                                     max(e["roll_deg"], e["pitch_deg"], e["yaw_deg"]))
@@ -181,7 +199,9 @@ def write_plots(result: dict[str, Any], summaries: list[dict[str, Any]], out_dir
                 ax.scatter(np.full(len(vals), i) + jitter, vals, s=12, alpha=0.6)
                 ax.boxplot([vals], positions=[i], widths=0.5, showfliers=False)
             if name in PHASE_BOUNDS:
-                b = PHASE_BOUNDS[name][bound_index]
+                bound = PHASE_BOUNDS[name]
+                b = (bound["lateral_mm"] if key == "lateral"
+                     else max(bound["roll_deg"], bound["pitch_deg"], bound["yaw_deg"]))
                 ax.hlines(b, i - 0.4, i + 0.4, colors="crimson", linestyles="--",
                           label="paper's bound" if i == 0 else None)
         ax.set_xticks(range(len(phases)), [p.replace("_", " ") for p in phases])
@@ -235,7 +255,7 @@ def evaluate(scenario_path: str, trials: int, transport: str, jobs: int, out_dir
               "trials_per_minute": round(trials / wall * 60.0, 2),
               "per_trial": [{"trial": s["trial"], "seed": s["seed"], "success": s["success"],
                              "failure": s.get("failure", ""),
-                             "failed_phase": failed_phase(s)} for s in summaries]}
+                             "failed_phase": failed_phase(s, phases)} for s in summaries]}
     (out_dir / "eval.json").write_text(json.dumps(result, indent=2))
     result["plots"] = [str(p) for p in write_plots(result, summaries, out_dir, scenario.name)]
     return result

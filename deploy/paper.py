@@ -140,7 +140,7 @@ def long_range_error(n: int, planar: bool, trials: int, seed: int = 0) -> dict[s
     from physics.scenario import parse_scenario
     from physics.variation import module_hardware
 
-    ends, converged = [], 0
+    ends, reached, converged = [], [], 0
     for t in range(trials):
         scenario = parse_scenario(_chain_raw(n, planar, seed * 1000 + t))
         topo = [("segment", link.module_id, link.alpha_deg) for link in scenario.chains[0].links]
@@ -149,6 +149,7 @@ def long_range_error(n: int, planar: bool, trials: int, seed: int = 0) -> dict[s
         goal = chain.fk(rng.uniform(-1, 1, n) * math.radians(60))
         result = solve_ik(chain, goal, np.zeros(n), mode="planar" if planar else "pose")
         converged += bool(result.converged)
+        reached.append(bool(result.converged))
         hw = module_hardware(scenario)
         built = build_model(scenario)
         data = mujoco.MjData(built.model)
@@ -158,7 +159,8 @@ def long_range_error(n: int, planar: bool, trials: int, seed: int = 0) -> dict[s
         mujoco.mj_kinematics(built.model, data)
         tip = data.site_xpos[built.index.plate_sites[(chain.module_ids[-1], 1)]]
         ends.append(float(np.linalg.norm(tip - goal[:3, 3])) * 1000.0)
-    e = np.array(ends)
+    # A goal IK did not reach says nothing of the hardware's errors: left out.
+    e = np.array([x for x, ok in zip(ends, reached) if ok] or ends)
     return {"modules": n, "trials": trials, "ik_converged": converged,
             "median_mm": round(float(np.median(e)), 2), "p90_mm": round(float(np.percentile(e, 90)), 2),
             "mean_mm": round(float(e.mean()), 2)}
@@ -208,6 +210,7 @@ def latch_near_edge(presses: int, wiggles: int = 5) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------- the table
+SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 SHIPPED = ("g2_grow_arm", "g2_long_range_24", "g3_dock_7_1", "g3_dock_3d", "loop_close")
 
 
@@ -234,7 +237,7 @@ def reproduce(trials: int, sizes: tuple[int, ...], seeds: int, jobs: int, out_di
     scenarios = {}
     for name in SHIPPED:
         say(f"{name}: {trials} trials ...")
-        ev = evaluate(f"scenarios/{name}.toml", trials, "local", jobs, out_dir / name)
+        ev = evaluate(str(SCENARIO_DIR / f"{name}.toml"), trials, "local", jobs, out_dir / name)
         scenarios[name] = {"overall": ev["overall"], "phases": {
             k: {"successes": v["successes"], "trials": v["trials"],
                 "end_error": v.get("end_error", {})} for k, v in ev["phases"].items()},
@@ -255,14 +258,20 @@ def table_rows(r: dict[str, Any], command: str) -> list[tuple[str, str, str, str
     for key, label in (("planar", "planar G2"), ("3d", "3-D G3, twisted")):
         g = r["long_range_growth"][key]
         pts = ", ".join(f"{x['modules']}: {x['median_mm']:.1f}" for x in g["rows"])
+        b = g["fit"]["exponent"]
+        verdict = ("about linear, as the paper" if 0.8 <= b <= 1.2 else
+                   f"**steeper than the paper's linear** (independent joint errors add up as "
+                   f"a random walk, n^1.5 in theory)" if b > 1.2 else "**flatter than linear**")
         rows.append((f"long-range end error against modules, {label} (median mm)",
                      "grows about linearly with the number of modules (III-A, first order)",
-                     f"{pts}; fit {g['fit']['a_mm']:.2f} mm x n^{g['fit']['exponent']:.2f}", command))
+                     f"{pts}; fit {g['fit']['a_mm']:.2f} mm x n^{b:.2f}: {verdict}", command))
     co, ce = r["g2_medium"]["computed_offset"], r["g2_medium"]["centering"]
+    same = co["usable"] < 0.5 <= ce["within_3mm_8deg"]
     rows.append(("G2 medium range, default part variation",
                  "computed offset failed; centering worked (III-D)",
                  f"computed offset usable (within 5 mm, 15°) {_pct(co['usable'])}; centering "
-                 f"within 3 mm / 8° {_pct(ce['within_3mm_8deg'])}", command))
+                 f"within 3 mm / 8° {_pct(ce['within_3mm_8deg'])}: "
+                 + ("as the paper" if same else "**unlike the paper**"), command))
     band = r["g3_offset_by_gap"]
     usable = [b["gap_mm"] for b in band if b["usable"] >= 0.5]
     per_gap = ", ".join(f"{b['gap_mm']:g}: {_pct(b['usable'])}" for b in band)
@@ -270,8 +279,10 @@ def table_rows(r: dict[str, Any], command: str) -> list[tuple[str, str, str, str
     cen = g3.get("end_error", {}).get("translation_mm", {})
     rows.append(("G3 computed offset by gap (usable share, gap mm)",
                  "usable from 50 down to about 10 mm (IV-B)",
-                 f"{per_gap}; usable (>= 50 %) {min(usable):g}-{max(usable):g} mm" if usable
-                 else per_gap, command))
+                 (f"{per_gap}; usable (>= 50 %) at {', '.join(f'{g:g}' for g in usable)} mm"
+                  + ("" if max(usable) >= 50 else
+                     f": **not above {max(usable):g} mm, where the paper says 50**")
+                  if usable else f"{per_gap}: **usable nowhere**"), command))
     rows.append(("G3 centering, end distance from docked (g3_dock_7_1 trials)",
                  "to about 1 mm (IV-D)",
                  f"median {cen.get('median', float('nan')):.1f} mm, 90 % within "
@@ -283,14 +294,29 @@ def table_rows(r: dict[str, Any], command: str) -> list[tuple[str, str, str, str
                  f"{le['wiggles']} wiggles", command))
     for name, s in r["scenarios"].items():
         o_ = s["overall"]
+        where = ", ".join(f"{n} {k.replace('_', ' ')}" for k, n in
+                          s["failures"]["by_phase"].items())
         rows.append((f"full task, `{name}` ({o_['trials']} trials)", "-",
                      f"{o_['successes']}/{o_['trials']} = {_pct(o_['rate'])} "
-                     f"(95 % CI {100 * o_['ci95'][0]:.0f}-{100 * o_['ci95'][1]:.0f} %)",
+                     f"(95 % CI {100 * o_['ci95'][0]:.0f}-{100 * o_['ci95'][1]:.0f} %)"
+                     + (f"; failed in: {where}" if where else ""),
                      f"polybot eval scenarios/{name}.toml --trials {o_['trials']}"))
     return rows
 
 
 BEGIN, END = "<!-- paper:begin -->", "<!-- paper:end -->"
+
+
+def check_readme(readme: Path) -> None:
+    """The README exists and has the table's markers, in order (else one clear error)."""
+    from bus.errors import PolybotError
+
+    if not readme.is_file():
+        raise PolybotError(f"--readme {readme}: no such file; name the README to update")
+    text = readme.read_text()
+    if BEGIN not in text or END not in text or text.index(BEGIN) > text.index(END):
+        raise PolybotError(f"{readme}: no {BEGIN} ... {END} markers (in that order); add them "
+                           "where the table goes")
 
 
 def write_table(r: dict[str, Any], out_dir: Path, command: str, readme: Path | None = None
@@ -302,12 +328,8 @@ def write_table(r: dict[str, Any], out_dir: Path, command: str, readme: Path | N
     path = out_dir / "paper.md"
     path.write_text(table)
     if readme is not None:
+        check_readme(readme)
         text = readme.read_text()
-        if BEGIN not in text or END not in text:
-            from bus.errors import PolybotError
-
-            raise PolybotError(f"{readme}: no {BEGIN} ... {END} markers; add them where the "
-                               "table goes")
         head, rest = text.split(BEGIN, 1)
         _, tail = rest.split(END, 1)
         readme.write_text(f"{head}{BEGIN}\n{table}{END}{tail}")

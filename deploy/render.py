@@ -45,14 +45,22 @@ def read_run(folder: Path) -> RunLog:
     if not summary_path.is_file():
         raise PolybotError(f"{folder}: no summary.json; pass a run folder written by `polybot run`")
     if not log_path.is_file():
-        raise PolybotError(f"{folder}: no log.mcap; re-run without --no-record "
-                           "(or `polybot eval --record`) to keep the log")
-    summary = json.loads(summary_path.read_text())
+        raise PolybotError(f"{folder}: no log.mcap; eval trials keep theirs only with "
+                           "`polybot eval --record`")
+    try:
+        summary = json.loads(summary_path.read_text())
+    except json.JSONDecodeError as err:
+        raise PolybotError(f"{summary_path}: not a summary ({err}); pass a run folder") from None
     truth = []
-    with open(log_path, "rb") as fh:
-        for _, channel, message in make_reader(fh).iter_messages():
-            if channel.topic.endswith("/" + TRUTH.path):
-                truth.append((message.log_time / 1e9, pb.Truth.FromString(message.data)))
+    try:
+        with open(log_path, "rb") as fh:
+            for _, channel, message in make_reader(fh).iter_messages():
+                if channel.topic.endswith("/" + TRUTH.path):
+                    truth.append((message.log_time / 1e9, pb.Truth.FromString(message.data)))
+    except Exception as err:  # noqa: BLE001 - mcap raises several kinds on a torn file
+        if not truth:
+            raise PolybotError(f"{log_path}: cannot be read ({type(err).__name__}: {err}); "
+                               "`polybot inspect` shows what it holds") from None
     if not truth:
         raise PolybotError(f"{log_path}: no ground-truth messages; the run never stepped")
     truth.sort(key=lambda t: t[0])
@@ -163,6 +171,10 @@ class Posed:
             if chain.mount == "latched":
                 jid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, f"{chain.name}_mount")
                 self.free[(chain.segments[0].module_id, 0)] = int(self.model.jnt_qposadr[jid])
+        limit = (self.model.vis.global_.offwidth, self.model.vis.global_.offheight)
+        if width > limit[0] or height > limit[1]:
+            raise PolybotError(f"--size {width}x{height}: the offscreen buffer is "
+                               f"{limit[0]}x{limit[1]}; pass a size within it")
         try:
             self.renderer = mujoco.Renderer(self.model, height, width)
         except Exception as err:  # noqa: BLE001 - any GL failure gets the same fix

@@ -97,3 +97,18 @@ def test_the_same_trial_gives_the_same_result_again_and_over_zenoh(quick_eval: P
                            "--out", str(out), timeout=300)
         assert done.returncode == 0, done.stdout + done.stderr
         assert phases(out) == phases(quick_eval), transport
+
+
+def test_a_trial_that_cannot_run_is_a_failed_trial_not_a_lost_eval(tmp_path: Path) -> None:
+    from deploy.evaluation import TrialJob, run_trial
+
+    (tmp_path / "a-file").write_text("")
+    summary = run_trial(TrialJob(str(QUICK), 0, "local", str(tmp_path / "a-file" / "t"), False))
+    assert summary["success"] is False and summary["trial"] == 0
+    assert "could not run" in summary["failure"] and summary["phases"] == []
+
+
+def test_eval_refuses_no_trials_in_one_line(tmp_path: Path) -> None:
+    done = run_polybot("eval", str(QUICK), "--trials", "0", "--out", str(tmp_path / "x"))
+    assert done.returncode == 2 and len(done.stderr.splitlines()) == 1
+    assert "at least 1" in done.stderr and not (tmp_path / "x").exists()
