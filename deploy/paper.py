@@ -21,7 +21,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -67,21 +67,36 @@ def errors(p: np.ndarray, truth: np.ndarray) -> tuple[float, float, float]:
         float(np.max(np.abs(e[3:])) / DEG)
 
 
-def computed_offset(gen: str, seeds: range) -> dict:
-    gaps = (28.0, 34.0, 40.0) if gen == "G2" else (15.0, 25.0, 35.0)
+def offset_trials(gen: str, gaps_mm: Iterable[float], seeds: Iterable[int],
+                  plates_per_gap: bool = False) -> np.ndarray:
+    """Computed offset from one reading set per seed and gap: rows of (converged,
+    translation error mm, largest angle error deg). Each seed samples its own plates
+    (``plates_per_gap``: each seed and gap, from the stream ``[seed, gap * 10]``)."""
     rows = []
     for seed in seeds:
         rng = np.random.default_rng(seed)
         plates = o.PlateOptics.sample(gen, rng), o.PlateOptics.sample(gen, rng)
-        for gap in gaps:
+        for gap in gaps_mm:
+            if plates_per_gap:
+                rng = np.random.default_rng([seed, int(gap * 10)])
+                plates = o.PlateOptics.sample(gen, rng), o.PlateOptics.sample(gen, rng)
             truth = random_offset(rng, gap * MM)
             est = mr.estimate_offset(gen, readings(gen, truth, plates, rng, both=False),
                                      ambient=AMBIENT)
             full, _, angle = errors(est.offset, truth)
             rows.append((est.converged, full, angle))
-    r = np.array(rows)
-    usable = (r[:, 0] == 1) & (r[:, 1] < 5.0) & (r[:, 2] < 15.0)
-    return {"trials": len(r), "usable": round(float(usable.mean()), 3),
+    return np.array(rows)
+
+
+def usable(rows: np.ndarray) -> np.ndarray:
+    """Converged within 5 mm and 15 degrees."""
+    return (rows[:, 0] == 1) & (rows[:, 1] < 5.0) & (rows[:, 2] < 15.0)
+
+
+def computed_offset(gen: str, seeds: range) -> dict:
+    gaps = (28.0, 34.0, 40.0) if gen == "G2" else (15.0, 25.0, 35.0)
+    r = offset_trials(gen, gaps, seeds)
+    return {"trials": len(r), "usable": round(float(usable(r).mean()), 3),
             "converged": round(float(r[:, 0].mean()), 3),
             "median_translation_mm": round(float(np.median(r[:, 1])), 2),
             "median_angle_deg": round(float(np.median(r[:, 2])), 2)}
@@ -179,18 +194,8 @@ def g3_offset_by_gap(gaps_mm: tuple[float, ...], seeds: range) -> list[dict[str,
     """Computed offset's error on G3 at each gap (sampled plates, noise, the A/D)."""
     out = []
     for gap in gaps_mm:
-        rows = []
-        for seed in seeds:
-            rng = np.random.default_rng([seed, int(gap * 10)])
-            plates = o.PlateOptics.sample("G3", rng), o.PlateOptics.sample("G3", rng)
-            truth = random_offset(rng, gap * MM)
-            est = mr.estimate_offset("G3", readings("G3", truth, plates, rng, both=False),
-                                     ambient=AMBIENT)
-            full, _, angle = errors(est.offset, truth)
-            rows.append((est.converged, full, angle))
-        r = np.array(rows)
-        usable = (r[:, 0] == 1) & (r[:, 1] < 5.0) & (r[:, 2] < 15.0)
-        out.append({"gap_mm": gap, "usable": round(float(usable.mean()), 3),
+        r = offset_trials("G3", (gap,), seeds, plates_per_gap=True)
+        out.append({"gap_mm": gap, "usable": round(float(usable(r).mean()), 3),
                     "median_translation_mm": round(float(np.median(r[:, 1])), 2)})
     return out
 
@@ -260,8 +265,8 @@ def table_rows(r: dict[str, Any], command: str) -> list[tuple[str, str, str, str
         pts = ", ".join(f"{x['modules']}: {x['median_mm']:.1f}" for x in g["rows"])
         b = g["fit"]["exponent"]
         verdict = ("about linear, as the paper" if 0.8 <= b <= 1.2 else
-                   f"**steeper than the paper's linear** (independent joint errors add up as "
-                   f"a random walk, n^1.5 in theory)" if b > 1.2 else "**flatter than linear**")
+                   "**steeper than the paper's linear** (independent joint errors add up as "
+                   "a random walk, n^1.5 in theory)" if b > 1.2 else "**flatter than linear**")
         rows.append((f"long-range end error against modules, {label} (median mm)",
                      "grows about linearly with the number of modules (III-A, first order)",
                      f"{pts}; fit {g['fit']['a_mm']:.2f} mm x n^{b:.2f}: {verdict}", command))
