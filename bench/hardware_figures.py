@@ -20,6 +20,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from deploy.paper import latch_near_edge  # noqa: E402
 from physics import optics as o  # noqa: E402
 from physics.latch import CaptureModel, LatchState, MatingError, SmaLatch, SmaParams  # noqa: E402
 
@@ -85,18 +86,15 @@ def latch_figures() -> dict:
         if latch.step(dt, 0.0, False).state is LatchState.CLOSED_EMPTY:
             closed = t
     cap = CaptureModel()
-    edge = MatingError.ideal(lateral_m=2.6 * MM, tilt_rad=4 * DEG)
-    n = 2000
-    single = sum(cap.press(edge, 10.0, np.random.default_rng(s)).seated for s in range(n)) / n
-    wiggled = sum(cap.press(edge, 10.0, np.random.default_rng(s), wiggles=5).seated
-                  for s in range(n)) / n
+    edge = latch_near_edge(2000)
+    single, wiggled = edge["single_press"], edge["wiggled"]
     inside = MatingError.ideal(lateral_m=2.95 * MM)
     outside = MatingError.ideal(lateral_m=3.05 * MM)
     return {
         "sma_open_s": round(opened, 2) if opened else None,
         "sma_close_after_current_off_s": round(closed, 2) if closed else None,
-        "seat_rate_near_edge_single_press": round(single, 3),
-        "seat_rate_near_edge_5_wiggles": round(wiggled, 3),
+        "seat_rate_near_edge_single_press": single,
+        "seat_rate_near_edge_5_wiggles": wiggled,
         "near_edge_error": "2.6 mm lateral, 4 deg tilt",
         "captured_at_2.95mm": bool(cap.in_tolerance(inside)),
         "captured_at_3.05mm": bool(cap.in_tolerance(outside)),
