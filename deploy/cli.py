@@ -163,7 +163,9 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         ok[0] += bool(summary["success"])
         lo, hi = wilson(ok[0], done)
         what = "success" if summary["success"] else f"failed: {summary['failure']}"
-        print(f"trial {done:>4}/{total} (#{summary['trial']}, seed {summary['seed']}): {what} | "
+        bar = "#" * round(20 * done / total) + "." * (20 - round(20 * done / total))
+        print(f"[{bar}] trial {done:>4}/{total} (#{summary['trial']}, seed {summary['seed']}): "
+              f"{what} | "
               f"{ok[0]}/{done} succeeded ({100 * ok[0] / done:.1f} %, 95 % CI "
               f"{100 * lo:.0f}-{100 * hi:.0f} %)", file=sys.stderr, flush=True)
 
