@@ -101,6 +101,7 @@ SAG_PASSES = 2           # moves re-aimed once by what the joints fell short
 SETTLED_RAD, SETTLE_S = math.radians(0.05), 0.5   # no joint moved more than this for this long
 SMALL_SPEED_RAD_S = math.radians(10.0)
 PRESS_M = {"G2": 0.004, "G3": 0.012}   # past contact: G2 only to seat, G3 to snap its latch
+PRESS_SEARCH_M = {"G2": 0.012, "G3": 0.0}   # further, while the face still moves freely
 WIGGLE_M = {"G2": 0.0012, "G3": 0.0008}
 WIGGLE_RAD = math.radians(1.5)
 FORWARD_STEP_M = 0.003
@@ -698,13 +699,30 @@ class Dock:
         """From pose ``t_m``, ``gap`` from contact: forward along the face normal past
         contact, then wiggle while pressing."""
         travel = gap + PRESS_M[self.gen]
+
+        def along() -> float:          # how far the face has gone along the press
+            return float((invert(t_m) @ self._poses()[0])[0, 3])
+
         # In short straight steps: one long joint-space move would swing the
         # face off the line between the plates.
         steps = max(1, math.ceil(travel / FORWARD_STEP_M))
+        free = True
         for i in range(1, steps + 1):
+            before = along()
             press = t_m @ transform((travel * i / steps, 0.0, 0.0))
             yield from self._move_face(press, speed=SMALL_SPEED_RAD_S,
                                        patience_s=1.0 if i == steps else 0.3, required=False)
+            free = along() - before > 0.5 * travel / steps
+        # Still moving freely at the end: the plates are further apart than the
+        # model believes (G2 cannot see the gap). Go on until they touch.
+        extra = 0.0
+        while free and extra < PRESS_SEARCH_M[self.gen]:
+            before = along()
+            extra += FORWARD_STEP_M
+            press = t_m @ transform((travel + extra, 0.0, 0.0))
+            yield from self._move_face(press, speed=SMALL_SPEED_RAD_S, patience_s=0.5,
+                                       required=False)
+            free = along() - before > 0.5 * FORWARD_STEP_M
         for wiggle in self._wiggle_offsets():
             if self._latched():
                 return
