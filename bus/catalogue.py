@@ -174,24 +174,29 @@ JOINT_COMMAND = Topic(
     )),
 )
 MISSION = Topic(
-    "mission", Plane.BUS, "mission", pb.MissionStatus, None,
+    "mission", Plane.BUS, "mission", pb.MissionStatus, _finite("value", "limit"),
     CanLayout(0x08, ("src",), (
-        CanField("epoch", 16),
-        CanField("state", 8),
-        CanField("detail", 16),
-        CanField("seq", 16),
+        CanField("epoch", 12),
+        CanField("state", 2),
+        CanField("phase", 3),
+        CanField("detail", 9),
+        CanField("reason", 6),
+        CanField("value", 16, 0.1, True),   # a failure's figure: +-3276 mm, degrees, s...
+        CanField("limit", 16, 0.1, True),
     )),
 )
 PHASE = Topic(
-    "phase", Plane.BUS, "phase", pb.PhaseReport, None,
+    "phase", Plane.BUS, "phase", pb.PhaseReport, _finite("value", "limit"),
     CanLayout(0x0A, ("src",), (
-        CanField("epoch", 16),
-        CanField("phase", 4),
-        CanField("event", 4),
-        CanField("ok", 4),
+        CanField("epoch", 8),
+        CanField("phase", 3),
+        CanField("event", 2),
+        CanField("ok", 1),
         CanField("method", 4),
-        CanField("reason", 16),
-        CanField("seq", 16),
+        CanField("reason", 6),
+        CanField("value", 16, 0.1, True),
+        CanField("limit", 16, 0.1, True),
+        CanField("seq", 8),     # orders an end and the next start within one tick
     )),
 )
 ELECTION = Topic(

@@ -50,6 +50,7 @@ from google.protobuf.message import Message
 from bus.catalogue import (FACE_CONTACT, IR_SAMPLES, JOINT_COMMAND, JOINT_STATE, LATCH_COMMAND,
                            LATCH_REPORT, MISSION, PHASE, SLOT_ASSIGN, SLOT_SYNC, TOPOLOGY, Topic)
 from bus.proto import polybot_pb2 as pb
+from bus.reasons import describe
 from coordinator import medium_range as mr
 from coordinator.ir_readings import ReadingAssembler, offset_of
 from coordinator.kinematics import (DHChain, IKResult, invert, mated_pose, nearest_orientation,
@@ -98,6 +99,7 @@ GIVE_UP_READINGS_S = 5.0
 MOVE_TOLERANCE_RAD = math.radians(0.25)
 LOADED_TOLERANCE_RAD = math.radians(2.0)   # a joint under gravity stops this short at most
 SAG_PASSES = 2           # moves re-aimed once by what the joints fell short
+IK_TOLERANCE_MM = 0.1    # solve_ik's default convergence, in the failure's figures
 SETTLED_RAD, SETTLE_S = math.radians(0.05), 0.5   # no joint moved more than this for this long
 SMALL_SPEED_RAD_S = math.radians(10.0)
 PRESS_M = {"G2": 0.004, "G3": 0.012}   # past contact: G2 only to seat, G3 to snap its latch
@@ -107,17 +109,11 @@ WIGGLE_RAD = math.radians(1.5)
 FORWARD_STEP_M = 0.003
 SMA_WAIT_S = 20.0        # the SMA opens in ~10 s (physics/latch.py)
 LATCH_WAIT_S = 10.0      # the spring closes in ~7 s
+CONFIRM_S = 3.0          # latch reports and IR must agree within this
 SHORT_TRIES = 3
 RELAX_S, RELAX_EVERY_S = 1.0, 0.1   # after latching: hold where the joints are, this often
 BACK_OFF_M = 0.030
 
-# Failure reasons (PhaseReport.reason, MissionStatus.detail when failed).
-REASONS = {1: "IK found no way to the goal", 2: "the joints stalled on the way",
-           3: "the IR never saw the other face", 4: "IR readings stopped",
-           5: "medium range did not converge", 6: "the latches never opened",
-           7: "the faces did not latch", 8: "latch not confirmed",
-           9: "release refused: it would split the robot", 10: "the latch did not open",
-           11: "a module the task needs vanished", 12: "G2 IR cannot guide this orientation"}
 
 
 def _mm_deg(offset: np.ndarray) -> np.ndarray:
@@ -130,9 +126,11 @@ def _wrap(a: float) -> float:
 
 
 class PhaseFailed(Exception):
-    def __init__(self, reason: int) -> None:
-        super().__init__(REASONS.get(reason, str(reason)))
-        self.reason = reason
+    """A phase cannot reach its goal: a ``FailureReason`` and the figure that fell short."""
+
+    def __init__(self, reason: int, value: float = 0.0, limit: float = 0.0) -> None:
+        super().__init__(describe(reason, value, limit))
+        self.reason, self.value, self.limit = reason, value, limit
 
 
 class Dock:
@@ -172,10 +170,14 @@ class Dock:
         self.last_status = -math.inf
         self.now = 0.0
         self.phase: int = pb.DOCK_PHASE_NONE
+        # What the running phase waits for: the reason it would fail with, the
+        # figure so far and the one it needs (sent with every MissionStatus).
+        self.waiting: tuple[int, float, float] = (pb.REASON_NONE, 0.0, 0.0)
         self.failed = self.ended = False
         self.orientation = 0
         self.gap_bias: float | None = None
         self.press_from: tuple[np.ndarray, float] = (np.eye(4), 0.0)
+        self.pressed_at = np.eye(4)
         self.topology = self._configured_topology()
         for change in self.memory.topology_changes:     # what an earlier term joined or undid
             self.topology.apply(change)
@@ -234,13 +236,24 @@ class Dock:
         return offset_of(invert(t_t @ quarter_rot_x(90 * (self.orientation - 2))) @ t_m)
 
     # ---------------------------------------------------------------- the bus
-    def _send_phase(self, event: int, ok: bool = False, reason: int = 0, method: int = 0) -> None:
+    def _send_phase(self, event: int, ok: bool = False, method: int = 0,
+                    failure: PhaseFailed | None = None) -> None:
+        why = {} if failure is None else {"reason": failure.reason, "value": failure.value,
+                                          "limit": failure.limit}
         self.port.send(PHASE, pb.PhaseReport(epoch=self.epoch, phase=self.phase, event=event,
-                                             ok=ok, reason=reason, method=method))
+                                             ok=ok, method=method, **why))
 
-    def _mission(self, state: int, detail: int = 0) -> None:
-        self.port.send(MISSION, pb.MissionStatus(epoch=self.epoch, state=state, detail=detail))
+    def _mission(self, state: int, failure: PhaseFailed | None = None) -> None:
+        reason, value, limit = ((failure.reason, failure.value, failure.limit) if failure
+                                else self.waiting if state == pb.MISSION_RUNNING
+                                else (pb.REASON_NONE, 0.0, 0.0))
+        self.port.send(MISSION, pb.MissionStatus(epoch=self.epoch, state=state, phase=self.phase,
+                                                 reason=reason, value=value, limit=limit))
         self.last_status = self.now
+
+    def _wait_for(self, reason: int, value: float, limit: float) -> None:
+        """Say what the phase waits for now (the next MissionStatus carries it)."""
+        self.waiting = (reason, float(value), float(limit))
 
     def _command(self, targets: dict[int, float], speed: float | None = None) -> None:
         limit = self.config.joint_limit_rad
@@ -310,7 +323,7 @@ class Dock:
         if self.cycle_start is not None and now - self.last_sync >= SYNC_PERIOD_S:
             self._sync()
         if now - self.last_status >= STATUS_PERIOD_S:
-            self._mission(pb.MISSION_RUNNING, self.phase)
+            self._mission(pb.MISSION_RUNNING)
         self._watch_modules()
         if self.failed:
             return
@@ -318,12 +331,16 @@ class Dock:
             next(self._script)
         except StopIteration:
             self.ended = True
-            self._mission(pb.MISSION_SUCCEEDED, self.phase)
+            self._mission(pb.MISSION_SUCCEEDED)
         except PhaseFailed as failure:
-            self.failed = True
-            self._hold(self.angles)
-            self._send_phase(pb.PHASE_ENDED, ok=False, reason=failure.reason)
-            self._mission(pb.MISSION_FAILED, failure.reason)
+            self._fail(failure)
+
+    def _fail(self, failure: PhaseFailed) -> None:
+        """Stop moving; the phase and the mission end failed, saying why."""
+        self.failed = True
+        self._hold(self.angles)
+        self._send_phase(pb.PHASE_ENDED, ok=False, failure=failure)
+        self._mission(pb.MISSION_FAILED, failure)
 
     def _watch_modules(self) -> None:
         gone = set(self.config.robot_module_ids) - set(self.live()) - self.dead
@@ -333,9 +350,7 @@ class Dock:
         self._hold(self.angles)            # stop moving first
         needed = set(self.chains[self.moving].module_ids) | {self.moving, self.target}
         if gone & needed and self.task.get("on_module_loss", "end") != "continue":
-            self.failed = True
-            self._send_phase(pb.PHASE_ENDED, ok=False, reason=11)
-            self._mission(pb.MISSION_FAILED, 11)
+            self._fail(PhaseFailed(pb.REASON_MODULE_LOST, min(gone & needed)))
             return
         # Go on with the dead joints braked where they were.
         self.chains = {end: self._chain_of(end) for end in (self.moving, self.target)}
@@ -360,6 +375,8 @@ class Dock:
             yield
             live = {m: a for m, a in targets.items() if m not in self.dead}
             errors = {m: abs(self.angles[m] - a) for m, a in live.items()}
+            self._wait_for(pb.REASON_JOINTS_STALLED, math.degrees(max(errors.values(), default=0)),
+                           math.degrees(tolerance))
             # Two joint states after the command (10 Hz): the reading is not a stale one.
             if self.now - start < 0.25:
                 continue
@@ -384,7 +401,8 @@ class Dock:
         chain = self.chains[self.moving]
         result = self._ik(chain, goal, self._theta(chain))
         if not result.converged and required:
-            raise PhaseFailed(1)
+            raise PhaseFailed(pb.REASON_IK_NO_SOLUTION, result.residual_translation * 1e3,
+                              IK_TOLERANCE_MM)
         targets = {m: float(t) for m, t in zip(chain.module_ids, result.theta)}
 
         def clip(a: float) -> float:
@@ -450,18 +468,30 @@ class Dock:
 
     def _look(self) -> Script:
         since = self.now
+        assert self.ir is not None
         while self.now - since < ACQUIRE_S:
             yield
+            peak = self.ir.peak(since)
+            self._wait_for(pb.REASON_IR_NOT_SEEN, min(peak.values()) if len(peak) == 2 else 0,
+                           IR_SEEN_COUNTS)
             if self._sees(since):
                 return True
         return False
 
+    def _check_reach(self, goal: np.ndarray) -> None:
+        """Before anything moves: a goal beyond the moving chain's reach fails now, with the figures."""
+        chain = self.chains[self.moving]
+        distance = float(np.linalg.norm(goal[:3, 3] - chain.first_hinge))
+        if distance > chain.reach:
+            raise PhaseFailed(pb.REASON_OUT_OF_REACH, distance * 1e3, chain.reach * 1e3)
+
     def _long_range(self) -> Script:
         self._begin(pb.LONG_RANGE, pb.METHOD_INVERSE_KINEMATICS)
         goal = self._plan()
+        self._check_reach(goal)
         self._start_ir()
         if not (yield from self._move_face(goal, patience_s=10.0)):
-            raise PhaseFailed(2)
+            raise PhaseFailed(*self.waiting)
         if (yield from self._look()):
             self._end(pb.METHOD_INVERSE_KINEMATICS)
             return
@@ -473,7 +503,7 @@ class Dock:
             if (yield from self._look()):
                 self._end(pb.METHOD_SPIRAL_SEARCH)
                 return
-        raise PhaseFailed(3)
+        raise PhaseFailed(*self.waiting)
 
     def _spiral(self) -> list[tuple[float, float]]:
         """Lateral offsets (y, z in the target face's frame), ring by ring outwards."""
@@ -503,7 +533,7 @@ class Dock:
                 self._hold(self.chains[self.moving].module_ids)
                 held = True
             if waited > GIVE_UP_READINGS_S:
-                raise PhaseFailed(4)
+                raise PhaseFailed(pb.REASON_IR_LOST, waited, GIVE_UP_READINGS_S)
             yield
 
     def _medium_range(self) -> Script:
@@ -512,7 +542,7 @@ class Dock:
                      "computed_offset": pb.METHOD_COMPUTED_OFFSET}[method_name]
         self._begin(pb.MEDIUM_RANGE, method_id)
         if self.gen == "G2" and self.orientation % 2:
-            raise PhaseFailed(12)
+            raise PhaseFailed(pb.REASON_ORIENTATION_UNGUIDED, self.orientation * 90)
         self._new_assembler()
         if self.gen == "G2" and self._wants("short_range"):
             # "The two latches are opened" (paper III-D): the SMA needs ~10 s; start now.
@@ -523,7 +553,8 @@ class Dock:
         used = method_id
         since = self.now
         asked_close, model_gap, blocked = 0.0, math.inf, 0
-        for _ in range(MEDIUM_MAX_STEPS):
+        for steps in range(MEDIUM_MAX_STEPS):
+            self._wait_for(pb.REASON_NOT_CENTRED, steps, MEDIUM_MAX_STEPS)
             readings = yield from self._readings(since)
             model = self._model_offset()
             chosen = method_name
@@ -542,7 +573,7 @@ class Dock:
                                              translation_only=method_name == "auto")
                     used = pb.METHOD_COMPUTED_OFFSET
                 elif method_name == "computed_offset":
-                    raise PhaseFailed(5)
+                    raise PhaseFailed(pb.REASON_NOT_CENTRED, steps, MEDIUM_MAX_STEPS)
             if step is None:
                 step = self._centering_step(readings, model, end_gap)
                 used = pb.METHOD_CENTERING
@@ -567,7 +598,7 @@ class Dock:
             yield from self._move_face(t_m @ t_o, speed=SMALL_SPEED_RAD_S, patience_s=0.6,
                                        required=False)
             since = self.now
-        raise PhaseFailed(5)
+        raise PhaseFailed(pb.REASON_NOT_CENTRED, MEDIUM_MAX_STEPS, MEDIUM_MAX_STEPS)
 
     def _calibrate_gap(self, model: np.ndarray, measured: float) -> None:
         """Learn the kinematic model's gap error while the IR can still measure the gap."""
@@ -678,9 +709,11 @@ class Dock:
         return any(self.latches.get(f) == pb.LATCH_LATCHED
                    for f in self.faces)
 
-    def _wait_latches(self, state: int, faces: list[Face], timeout: float) -> Script:
+    def _wait_latches(self, state: int, faces: list[Face], timeout: float,
+                      reason: int = pb.REASON_LATCH_NOT_OPEN) -> Script:
         start = self.now
         while not all(self.latches.get(f) == state for f in faces):
+            self._wait_for(reason, self.now - start, timeout)
             if self.now - start > timeout:
                 return False
             yield
@@ -695,9 +728,10 @@ class Dock:
         moves.append((0, 0, 0, 0, 0, 0))
         return [transform(m[:3], m[3:]) for m in moves]
 
-    def _press(self, t_m: np.ndarray, gap: float) -> Script:
+    def _press(self, t_m: np.ndarray, gap: float, wiggle: bool = True) -> Script:
         """From pose ``t_m``, ``gap`` from contact: forward along the face normal past
-        contact, then wiggle while pressing."""
+        contact, then (``wiggle``) wiggle while pressing until latched. Leaves the pressed
+        pose in ``self.pressed_at``."""
         travel = gap + PRESS_M[self.gen]
 
         def along() -> float:          # how far the face has gone along the press
@@ -723,10 +757,16 @@ class Dock:
             yield from self._move_face(press, speed=SMALL_SPEED_RAD_S, patience_s=0.5,
                                        required=False)
             free = along() - before > 0.5 * FORWARD_STEP_M
-        for wiggle in self._wiggle_offsets():
+        self.pressed_at = press
+        if wiggle:
+            yield from self._wiggle(press)
+
+    def _wiggle(self, press: np.ndarray) -> Script:
+        """Orthogonal perturbations about the pressed pose, until latched (paper III-C, III-D)."""
+        for offset in self._wiggle_offsets():
             if self._latched():
                 return
-            yield from self._move_face(press @ wiggle, speed=SMALL_SPEED_RAD_S, patience_s=0.3,
+            yield from self._move_face(press @ offset, speed=SMALL_SPEED_RAD_S, patience_s=0.3,
                                        required=False)
 
     def _short_range(self) -> Script:
@@ -739,43 +779,54 @@ class Dock:
             for face in faces:
                 self._latch(face, pb.LATCH_ACTION_OPEN)
             if not (yield from self._wait_latches(pb.LATCH_OPEN, faces, SMA_WAIT_S)):
-                raise PhaseFailed(6)
-            yield from self._press(*self.press_from)
-            self._end(pb.METHOD_WIGGLE)
+                raise PhaseFailed(*self.waiting)
+            # Paper III-D: forward moves with the latches open; the wiggles come after the
+            # latches are allowed to close (the latch phase).
+            yield from self._press(*self.press_from, wiggle=False)
+            self._end(pb.METHOD_INVERSE_KINEMATICS)
             return
         for attempt in range(SHORT_TRIES):
+            self._wait_for(pb.REASON_PINS_NOT_SEATED, attempt, SHORT_TRIES)
             if attempt:
                 yield from self._move_face(self.press_from[0], required=False)
             yield from self._press(*self.press_from)
             if self._latched():
                 self._end(pb.METHOD_WIGGLE)
                 return
-        raise PhaseFailed(7)
+        raise PhaseFailed(pb.REASON_PINS_NOT_SEATED, SHORT_TRIES, SHORT_TRIES)
 
     # ------------------------------------------------------------------ latch
     def _latch_phase(self) -> Script:
         self._begin(pb.LATCH, pb.METHOD_LATCHING)
         faces = self.faces
         if self.gen == "G2":
-            for _ in range(SHORT_TRIES):
+            for attempt in range(SHORT_TRIES):
                 for face in faces:
                     self._latch(face, pb.LATCH_ACTION_CLOSE)
                 start = self.now
+                self._wait_for(pb.REASON_NOT_LATCHED, attempt, SHORT_TRIES)
                 while self.now - start < LATCH_WAIT_S and not self._latched():
                     yield
+                # Paper III-D: "after the latches are allowed to close, it is beneficial
+                # to add orthogonal perturbations ("wiggling") to ensure a proper fit".
+                if not self._latched():
+                    yield from self._wiggle(self.pressed_at)
                 if self._latched():
                     break
-                # Closed empty: the pins were not home. Open, wiggle again, close.
+                # Still not latched: the pins were not home. Open, press again, close.
                 for face in faces:
                     self._latch(face, pb.LATCH_ACTION_OPEN)
                 if not (yield from self._wait_latches(pb.LATCH_OPEN, faces, SMA_WAIT_S)):
-                    raise PhaseFailed(6)
+                    raise PhaseFailed(*self.waiting)
                 yield from self._move_face(self.press_from[0], required=False)
-                yield from self._press(*self.press_from)
+                yield from self._press(*self.press_from, wiggle=False)
         start = self.now
+        self._wait_for(pb.REASON_LATCH_UNCONFIRMED, 0.0, 0.0)
         while not self._confirmed():
-            if self.now - start > 3.0:
-                raise PhaseFailed(7 if not self._latched() else 8)
+            if self.now - start > CONFIRM_S:
+                if not self._latched():
+                    raise PhaseFailed(pb.REASON_NOT_LATCHED, SHORT_TRIES, SHORT_TRIES)
+                raise PhaseFailed(pb.REASON_LATCH_UNCONFIRMED)
             yield
         # Latched: stop pressing, then give way to the latch for a moment (hold
         # where the joints are, again and again) so that the joints settle
@@ -812,12 +863,13 @@ class Dock:
         undock = face in self.faces
         if undock and self.topology.would_split(self.moving_face) \
                 and not self.task.get("allow_split", False):
-            raise PhaseFailed(9)
+            raise PhaseFailed(pb.REASON_RELEASE_SPLITS)
         faces = list(self.faces) if undock else [face]
         for f in faces:
             self._latch(f, pb.LATCH_ACTION_OPEN)
-        if not (yield from self._wait_latches(pb.LATCH_OPEN, faces, SMA_WAIT_S)):
-            raise PhaseFailed(10)
+        if not (yield from self._wait_latches(pb.LATCH_OPEN, faces, SMA_WAIT_S,
+                                              pb.REASON_LATCH_STUCK)):
+            raise PhaseFailed(*self.waiting)
         if undock:
             t_m, _ = self._poses()
             yield from self._move_face(t_m @ transform((-BACK_OFF_M, 0.0, 0.0)), required=False)

@@ -445,6 +445,11 @@ class DHChain:
         """Base frame -> the first hinge frame (before its rotation): Tx(L/2), plus leading nodes."""
         return self._pre_local.copy()
 
+    @property
+    def first_hinge(self) -> np.ndarray:
+        """World position of the first hinge, from which :attr:`reach` is measured."""
+        return self._pre[:3, 3].copy()
+
     def _check(self, theta: Sequence[float] | np.ndarray) -> np.ndarray:
         th = np.asarray(theta, dtype=float).reshape(-1)
         if th.shape != (self.n,):

@@ -34,8 +34,13 @@ class ScriptedMotion:
         self.best_time = 0.0
         self.last_status = -math.inf
 
-    def _publish(self, now: float, detail: int) -> None:
-        self.port.send(MISSION, pb.MissionStatus(epoch=self.epoch, state=self.state, detail=detail))
+    def _publish(self, now: float, detail: int, worst: float) -> None:
+        # Running or failed, the figure is the worst joint's error against the tolerance.
+        why = ({} if self.state == pb.MISSION_SUCCEEDED else
+               {"reason": pb.REASON_JOINTS_STALLED, "value": math.degrees(min(worst, math.pi)),
+                "limit": math.degrees(self.tolerance)})
+        self.port.send(MISSION, pb.MissionStatus(epoch=self.epoch, state=self.state, detail=detail,
+                                                 **why))
         self.last_status = now
 
     def tick(self, now: float, messages: list[tuple[Topic, Message]]) -> None:
@@ -65,7 +70,7 @@ class ScriptedMotion:
         elif now - self.best_time > STALL_S:
             self.state = pb.MISSION_FAILED
         if self.state != pb.MISSION_RUNNING or now - self.last_status >= STATUS_PERIOD_S:
-            self._publish(now, at_target)
+            self._publish(now, at_target, worst)
 
 
 def _scripted(config: FirmwareConfig, epoch: int, port: RobotBusPort,

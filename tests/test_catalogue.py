@@ -272,6 +272,8 @@ def _physical_range(topic: Topic, name: str) -> tuple[float, float]:
         return 0, 10_000_000  # a cycle of up to 10 s
     if name == "slot_us":
         return 0, 50_000
+    if name in ("value", "limit"):
+        return -3000.0, 3000.0   # a failure's figures: mm, degrees, counts, seconds
     field_ = topic.message.DESCRIPTOR.fields_by_name[name]
     if field_.type == FieldDescriptor.TYPE_BOOL:
         return 0, 1
@@ -351,7 +353,7 @@ def test_can_field_ranges_cover_the_physical_ranges(topic: Topic):
             f"needs [{low:g}, {high:g}]")
         if f.name.endswith("_rad"):
             assert f.lsb <= FINEST_ENCODER_RAD, f"{topic.name}.{f.name} loses encoder resolution"
-        if f.name != "seq" and not f.name.endswith(("_rad", "_rad_s", "_c")):
+        if f.name not in ("seq", "value", "limit") and not f.name.endswith(("_rad", "_rad_s", "_c")):
             assert f.lsb == 1.0 and not f.signed, f"{topic.name}.{f.name} is an integer field"
 
 

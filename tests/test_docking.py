@@ -45,6 +45,6 @@ def test_a_vanished_module_stops_the_motion_first_then_fails_the_task() -> None:
     assert kinds[:len(holds)] == [JOINT_COMMAND] * len(holds), "the holds go out first"
     assert {m.target_module for m in holds} == live and all(m.angle_rad == 0.0 for m in holds)
     assert kinds[len(holds):] == [PHASE, MISSION]
-    assert dock.state == pb.MISSION_FAILED and after[-1][1].detail == 11
+    assert dock.state == pb.MISSION_FAILED and after[-1][1].reason == pb.REASON_MODULE_LOST
     dock.tick(0.06, [])
     assert len(port.sent) == before + len(after), "a failed task sends nothing more"
