@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 
 from bus.proto import polybot_pb2 as pb
-from physics.latch import (CaptureModel, Connector, PinState, SmaLatch, make_latch,
+from physics.latch import (CaptureModel, Connector, ConnectorStatus, PinState, SmaLatch, make_latch,
                            mated_rotation, mating_error)
 from physics.model import ModelIndex, mount_weld_name
 from physics.optics import intensity_matrix
@@ -38,13 +38,22 @@ IR_MESSAGE_LATERAL_M = 0.010
 IR_MESSAGE_TILT_RAD = math.radians(20)
 # Pins in their chamfers guide the plates: a spring-damper toward the seated
 # pose, across the plate and in rotation (assumed: 1 mm off pulls with 2 N).
-# Seated pins are in their holes and hold the plates in line much harder
-# (assumed: 1 mm off pushes back with 20 N, steel pins in a plastic plate).
-GUIDE = {"chamfer": (2000.0, 20.0, 2.0, 0.05), "seated": (20000.0, 100.0, 20.0, 0.2)}
+# Pins past any jam slide down their bores, which pull harder (assumed: 1 mm
+# off pushes back with 20 N). Seated pins are held by the bores themselves:
+# the pair's weld stands in for them (a spring stiff enough for a bore is
+# unstable at the 2 ms physics step), until the plates are pulled apart.
+GUIDE = {"chamfer": (2000.0, 20.0, 2.0, 0.05), "bore": (20000.0, 100.0, 20.0, 0.2)}
 # Pressed into the chamfers, the pins turn the press into a push toward
 # seated: at the capture edge (3 mm, 8 degrees) as hard as the press itself.
 PRESS_LEVER_M = 0.02            # pins about 20 mm off the plate's centre (assumed)
-_IN_CHAMFERS = (PinState.ENTERING, PinState.JAMMED, PinState.SEATED)
+_GUIDED = (PinState.ENTERING, PinState.JAMMED, PinState.SLIDING)   # seated pins: the weld
+_PINS_IN = (PinState.JAMMED, PinState.SLIDING, PinState.SEATED,
+            PinState.STRAINED)   # engaged in each other's holes: a connection in the truth
+
+_TRUTH_PINS = {PinState.APART: pb.PINS_APART, PinState.BLOCKED: pb.PINS_BLOCKED,
+               PinState.ENTERING: pb.PINS_ENTERING, PinState.JAMMED: pb.PINS_JAMMED,
+               PinState.SLIDING: pb.PINS_SLIDING, PinState.SEATED: pb.PINS_SEATED,
+               PinState.STRAINED: pb.PINS_STRAINED}
 _PINS = 0x9175
 
 @dataclass
@@ -128,18 +137,16 @@ class ConnectorBank:
                     and e.lateral_m < NEAR_LATERAL_M)
             if not (near or c.connected or c.held):
                 continue
-            force = normal_force_between(self.model, self.data, pair.geoms_a, pair.geoms_b)
-            st = c.step(self.dt, e, force, (self.currents[pair.a], self.currents[pair.b]))
+            # With the pins in their bores the weld carries part of the press: it counts.
+            pull = self.welds.tension(pair.weld, self._pose(pair.a).normal)
+            force = (normal_force_between(self.model, self.data, pair.geoms_a, pair.geoms_b)
+                     + max(0.0, -pull))
+            st = c.step(self.dt, e, force, (self.currents[pair.a], self.currents[pair.b]),
+                        pull_n=pull)
             stepped.update((pair.a, pair.b))
-            if st.pins in _IN_CHAMFERS and not st.held:
+            if st.pins in _GUIDED and not st.held:
                 guided.append((pair, st.orientation, st.pins, force))
-            if st.latched_now:
-                self.welds.activate(pair.weld, orientation=st.orientation)
-                log.info("%.2f s: plate %s latched to %s (orientation %d)", stamp_s, pair.a,
-                         pair.b, st.orientation)
-            if st.unlatched_now:
-                self.welds.deactivate(pair.weld)
-                log.info("%.2f s: plate %s unlatched from %s", stamp_s, pair.a, pair.b)
+            self._hold(pair, st, stamp_s)
         self.guided = guided
         for plate, eq in list(self.mounts.items()):
             if plate in stepped:
@@ -154,6 +161,18 @@ class ConnectorBank:
                 continue
             latch.step(self.dt, self.currents[plate], False)
 
+    def _hold(self, pair: _Pair, st: ConnectorStatus, stamp_s: float) -> None:
+        """The pair's weld is on while a latch holds the plates or the pins sit in their
+        bores, at the seated pose of the orientation they entered in."""
+        want = st.held or st.pins is PinState.SEATED
+        if want and not self.welds.is_active(pair.weld):
+            self.welds.activate(pair.weld, orientation=st.error.orientation)
+            log.info("%.2f s: plate %s %s %s (orientation %d)", stamp_s, pair.a,
+                     "latched to" if st.held else "seated on", pair.b, st.error.orientation)
+        elif not want and self.welds.is_active(pair.weld):
+            self.welds.deactivate(pair.weld)
+            log.info("%.2f s: plate %s free of %s", stamp_s, pair.a, pair.b)
+
     def guide(self, dt: float) -> None:
         """Before each physics step: pins in their chamfers pull the plates toward seated.
 
@@ -165,8 +184,8 @@ class ConnectorBank:
         self._pushed.clear()
         p = self.capture.params
         for pair, k, pins, press in self.guided:
-            k_lin, c_lin, k_rot, c_rot = GUIDE["seated" if pins is PinState.SEATED else "chamfer"]
-            if pins is not PinState.SEATED:
+            k_lin, c_lin, k_rot, c_rot = GUIDE["bore" if pins is PinState.SLIDING else "chamfer"]
+            if pins is not PinState.SLIDING:
                 k_lin += press / p.max_lateral_m
                 k_rot += press * PRESS_LEVER_M / p.max_rotation_rad
             sa, sb = self.index.plate_sites[pair.a], self.index.plate_sites[pair.b]
@@ -214,12 +233,15 @@ class ConnectorBank:
         return out
 
     def connections(self) -> list[pb.Connection]:
-        """Plate pairs in contact or held; a plate still on its frame's pins has module_b 0."""
+        """Plate pairs whose pins are in each other's holes, or held; a plate still on its
+        frame's pins has module_b 0."""
         out = [pb.Connection(module_a=p.a[0], face_a=p.a[1], module_b=p.b[0], face_b=p.b[1],
-                             held=p.connector.held, orientation=p.connector.orientation)
-               for p in self.pairs if p.connector.connected]
-        out += [pb.Connection(module_a=m, face_a=f, module_b=0, face_b=0, held=True)
-                for m, f in self.mounts]
+                             held=p.connector.held, orientation=p.connector.orientation,
+                             pins=_TRUTH_PINS[p.connector.pins.state])
+               for p in self.pairs
+               if p.connector.connected or p.connector.pins.state in _PINS_IN]
+        out += [pb.Connection(module_a=m, face_a=f, module_b=0, face_b=0, held=True,
+                              pins=pb.PINS_SEATED) for m, f in self.mounts]
         return out
 
     # -- face-to-face IR messages (G3) -----------------------------------------

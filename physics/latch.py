@@ -47,6 +47,8 @@ from typing import Sequence
 
 import numpy as np
 
+from physics import bounds
+
 QUARTER_TURN = math.pi / 2
 
 # --------------------------------------------------------------------------
@@ -237,18 +239,22 @@ def mating_error(a: PlatePose, b: PlatePose) -> MatingError:
 class CaptureParams:
     """Figures of the pin-and-chamfer capture model."""
 
-    max_lateral_m: float = 0.003
+    max_lateral_m: float = bounds.CAPTURE_LATERAL_MM * 1e-3
     """Paper III: the chamfered holes (6 mm at the face) and pointed pins remove
     "up to 3mm of translational error"."""
-    max_rotation_rad: float = math.radians(8.0)
+    max_rotation_rad: float = math.radians(bounds.CAPTURE_ROTATION_DEG)
     """Paper III: "... or 8° of rotational error" (applied to tilt and to roll)."""
-    pin_length_m: float = 0.010
+    pin_length_m: float = bounds.PIN_LENGTH_MM * 1e-3
     """How far the pin tips stand proud of the face: pins meet the other plate
-    (hole or face) when the gap is below this. Assumed from paper IV-D: at
-    about 10 mm apart the G3 pins are "just about level with" the holes."""
+    (hole or face) when the gap is below this (``physics.bounds``)."""
     seat_gap_m: float = 0.001
-    """Gap at or below which pins pressed home count as seated (assumed;
-    absorbs the soft-contact penetration of the simulator)."""
+    """Gap at or below which the plates touch for a press (assumed; absorbs the
+    soft-contact penetration of the simulator)."""
+    seated_lateral_m: float = bounds.SEATED_LATERAL_MM * 1e-3
+    seated_rotation_rad: float = math.radians(bounds.SEATED_ROTATION_DEG)
+    seated_gap_m: float = bounds.SEATED_GAP_MM * 1e-3
+    """The seated pose's mechanical play (``physics.bounds``): pins count as
+    home only this close to the seated pose, latched or not."""
     release_gap_m: float = 0.003
     """Separation beyond which seated, unlatched pins are no longer home and a
     connection counts as released (assumed: "a few mm")."""
@@ -260,6 +266,9 @@ class CaptureParams:
     seat_force_n: float = 2.0
     """Plate-to-plate normal force needed to slide the pins home through the
     chamfer and an open latch (assumed; friction only)."""
+    extract_force_n: float = 2.0
+    """Pull needed to draw seated, unlatched pins out of their bores (assumed;
+    friction only, as for pushing them in)."""
     safe_fraction: float = 0.6
     """Below this fraction of the tolerance (combined, see
     :meth:`CaptureModel.utilisation`) a press never jams (assumed)."""
@@ -305,6 +314,13 @@ class CaptureModel:
 
     def __init__(self, params: CaptureParams | None = None) -> None:
         self.params = params or CaptureParams()
+
+    def at_seat(self, error: MatingError) -> bool:
+        """True when the plates sit at the seated pose within the connector's play."""
+        p = self.params
+        return (abs(error.gap_m) <= p.seated_gap_m and error.lateral_m <= p.seated_lateral_m
+                and error.tilt_rad <= p.seated_rotation_rad
+                and abs(error.roll_rad) <= p.seated_rotation_rad)
 
     def in_tolerance(self, error: MatingError) -> bool:
         """True when the pins fall inside the chamfers (the paper's 3 mm and 8 degrees)."""
@@ -370,7 +386,9 @@ class PinState(str, enum.Enum):
     BLOCKED = "blocked"     # within pin length but outside the tolerance: tips on the face
     ENTERING = "entering"   # in the chamfers, not home (not pressed, or stopped by a closed G2 latch)
     JAMMED = "jammed"       # in the chamfers, wedged
-    SEATED = "seated"       # home: aligned, faces together
+    SLIDING = "sliding"     # pressed past the jam, sliding home: not yet at the seated pose
+    SEATED = "seated"       # home: at the seated pose within the connector's play
+    STRAINED = "strained"   # latched, but the plates are held off the seated pose
 
 
 class PinSet:
@@ -381,11 +399,17 @@ class PinSet:
     * gap > pin length -> APART (a jam is forgotten; the next entry draws anew);
     * within pin length and outside the tolerance -> BLOCKED;
     * inside it -> ENTERING; pressed (force >= seat force, gap <= seat gap)
-      with ``passage`` (no closed G2 latch in the way) -> one draw: SEATED or
+      with ``passage`` (no closed G2 latch in the way) -> one draw: SLIDING or
       JAMMED;
-    * JAMMED and pressed: each wiggle is one more chance to seat;
-    * SEATED stays seated until the gap exceeds ``release_gap_m`` or the
-      error leaves the tolerance, unless ``held`` (a latch has the pins).
+    * JAMMED and pressed: each wiggle is one more chance to slide free;
+    * SLIDING: the pins are past any jam and slide home; SEATED once the plates,
+      pressed, are at the seated pose within the play (:meth:`CaptureModel.at_seat`);
+    * SEATED, unlatched: the pins sit in their bores (the physics holds the
+      plates there) until pulled out with ``extract_force_n`` (-> SLIDING);
+    * SLIDING or SEATED -> ENTERING beyond ``release_gap_m``, BLOCKED outside the
+      tolerance;
+    * ``held`` (a latch has the pins): SEATED at the seated pose, STRAINED off it.
+      Nothing is seated that the geometry forbids.
 
     Wiggles are either given per tick (``wiggle=True``: one full wiggle) or,
     with ``wiggle=None``, inferred from the lateral offset's motion while
@@ -401,14 +425,17 @@ class PinSet:
         self._last_lateral: np.ndarray | None = None
 
     def step(self, error: MatingError, normal_force_n: float, rng: np.random.Generator, *,
-             passage: bool = True, held: bool = False, wiggle: bool | None = None) -> PinState:
-        """Advance one tick and return the new state."""
+             passage: bool = True, held: bool = False, wiggle: bool | None = None,
+             pull_n: float = 0.0) -> PinState:
+        """Advance one tick and return the new state (``pull_n``: how hard the plates
+        are pulled apart while the pins are in their bores)."""
         p = self.capture.params
         lateral = np.asarray(error.offset_m[1:3], dtype=float)
         moved = 0.0 if self._last_lateral is None else float(np.linalg.norm(lateral - self._last_lateral))
         self._last_lateral = lateral
+        home = self.capture.at_seat(error)
         if held:
-            self.state = PinState.SEATED
+            self.state = PinState.SEATED if home else PinState.STRAINED
             self._travel = 0.0
             return self.state
         tol = self.capture.in_tolerance(error)
@@ -416,11 +443,16 @@ class PinSet:
         pressed = normal_force_n >= p.seat_force_n and error.gap_m <= touching and passage
         if error.gap_m > p.pin_length_m:
             self.state = PinState.APART
-        elif self.state is PinState.SEATED:
+        elif self.state in (PinState.SEATED, PinState.SLIDING, PinState.STRAINED):
             if not tol:
                 self.state = PinState.BLOCKED
             elif error.gap_m > p.release_gap_m:
                 self.state = PinState.ENTERING
+            elif self.state is PinState.SEATED:
+                if pull_n >= p.extract_force_n or not home:
+                    self.state = PinState.SLIDING
+            else:   # pins slide home only while pressed
+                self.state = PinState.SEATED if home and pressed else PinState.SLIDING
         elif not tol:
             self.state = PinState.BLOCKED
         elif self.state is PinState.JAMMED:
@@ -430,13 +462,14 @@ class PinSet:
                 for _ in range(chances):
                     self.wiggles_seen += 1
                     if rng.random() < p_free:
-                        self.state = PinState.SEATED
+                        self.state = PinState.SEATED if home else PinState.SLIDING
                         break
         else:
             self.state = PinState.ENTERING
             if pressed:
                 jammed = rng.random() < self.capture.jam_probability(error)
-                self.state = PinState.JAMMED if jammed else PinState.SEATED
+                self.state = (PinState.JAMMED if jammed else
+                              PinState.SEATED if home else PinState.SLIDING)
                 self._travel = 0.0
         if self.state is not PinState.JAMMED:
             self._travel = 0.0
@@ -454,11 +487,16 @@ class PinSet:
     @property
     def inserted(self) -> bool:
         """Pins in the holes but not home (a closing latch leg rests on them)."""
-        return self.state in (PinState.ENTERING, PinState.JAMMED)
+        return self.state in (PinState.ENTERING, PinState.JAMMED, PinState.SLIDING)
 
     @property
     def seated(self) -> bool:
         return self.state is PinState.SEATED
+
+    @property
+    def free(self) -> bool:
+        """Past any jam: sliding home, or home."""
+        return self.state in (PinState.SLIDING, PinState.SEATED)
 
 
 # --------------------------------------------------------------------------
@@ -766,14 +804,15 @@ class Connector:
 
     def step(self, dt: float, error: MatingError, normal_force_n: float,
              current_a: float | tuple[float, float] = (0.0, 0.0),
-             wiggle: bool | None = None) -> ConnectorStatus:
+             wiggle: bool | None = None, pull_n: float = 0.0) -> ConnectorStatus:
         """Advance one control tick.
 
         ``error``: :func:`mating_error` of plate b against plate a now;
         ``normal_force_n``: compressive plate-to-plate contact force (>= 0);
         ``current_a``: SMA currents of plate a's and plate b's latch (one
         number: both); ``wiggle``: a lateral perturbation happened this tick
-        (None: infer from the lateral offset's motion).
+        (None: infer from the lateral offset's motion); ``pull_n``: how hard the plates
+        are pulled apart (seated pins leave their bores above the extraction force).
         """
         ia, ib = (current_a, current_a) if np.isscalar(current_a) else current_a
         la, lb = self.latch_a, self.latch_b
@@ -781,7 +820,8 @@ class Connector:
         force = max(0.0, float(normal_force_n))
         passage = la.lets_pins_pass() and lb.lets_pins_pass()
         was_held, was_connected = self.held, self.connected
-        pins = self.pins.step(error, force, self.rng, passage=passage, held=self.held, wiggle=wiggle)
+        pins = self.pins.step(error, force, self.rng, passage=passage, held=self.held,
+                              wiggle=wiggle, pull_n=pull_n)
         seated, inserted = self.pins.seated, self.pins.inserted
         sa = la.step(dt, ia, seated, pins_inserted=inserted, normal_force_n=force)
         sb = lb.step(dt, ib, seated, pins_inserted=inserted, normal_force_n=force)

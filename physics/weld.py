@@ -340,6 +340,20 @@ class WeldManager:
         self.model.eq_data[i, 6:10] = held.quat
         self.data.eq_active[i] = 1
 
+    def tension(self, name: str, normal: np.ndarray) -> float:
+        """Force (N) with which an active weld holds its body2 against being pulled away
+        from body1 along ``normal`` (world, body1's outward plate normal); <= 0 when
+        nothing pulls. MuJoCo's weld residual is anchor1 - anchor2 with the Jacobian
+        J1 - J2, so its first three efc forces act on body1 and, reversed, on body2."""
+        i = self.eq_id(name)
+        if not self.data.eq_active[i]:
+            return 0.0
+        rows = np.flatnonzero((self.data.efc_type == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
+                              & (self.data.efc_id == i))
+        if rows.size < 3:
+            return 0.0
+        return float(self.data.efc_force[rows[:3]] @ normal)
+
     def seat_error(self, name: str) -> tuple[float, float]:
         """(position m, angle rad) between plate 2's actual pose and the seated pose the
         weld holds (or, if inactive, the seated pose in the nearest orientation)."""

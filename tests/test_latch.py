@@ -140,8 +140,8 @@ def test_near_the_edge_a_press_often_jams_and_wiggling_raises_the_seat_rate() ->
 
 
 def test_pinset_infers_wiggles_from_lateral_motion_while_jammed() -> None:
-    """A jammed pin set pressed while the plate moves left and right (paper III-D) seats
-    far more often than one pressed without motion."""
+    """A jammed pin set pressed while the plate moves left and right (paper III-D) comes
+    free far more often than one pressed without motion."""
     cap = CaptureModel()
 
     def trial(seed: int, wiggle_mm: float) -> bool:
@@ -152,7 +152,7 @@ def test_pinset_infers_wiggles_from_lateral_motion_while_jammed() -> None:
             dy = wiggle_mm * MM * (1 if tick % 2 else -1) if tick >= 2 else 0.0
             e = MatingError(np.array([0.0, base + dy, 0.0]), 0.0, abs(base + dy), 5 * DEG, 0.0, 0, 0.0)
             pins.step(e, 8.0, rng)
-            if pins.seated:
+            if pins.free:
                 return True
         return False
 
@@ -172,9 +172,25 @@ def test_pinset_states_apart_blocked_entering() -> None:
     assert pins.step(MatingError.ideal(gap_m=5 * MM, lateral_m=1 * MM), 0.0, rng) is PinState.ENTERING
     # Pressed, but a closed G2 latch is in the way.
     assert pins.step(MatingError.ideal(lateral_m=1 * MM), 10.0, rng, passage=False) is PinState.ENTERING
-    assert pins.step(MatingError.ideal(lateral_m=1 * MM), 10.0, rng) is PinState.SEATED
-    assert pins.step(MatingError.ideal(gap_m=2 * MM), 0.0, rng) is PinState.SEATED
+    # Pressed home 1 mm off centre: free of the chamfers but not at the seated pose,
+    # which the bores' play (0.5 mm, 1 degree) allows only closer in.
+    assert pins.step(MatingError.ideal(lateral_m=1 * MM), 10.0, rng) is PinState.SLIDING
+    assert pins.step(MatingError.ideal(lateral_m=0.3 * MM), 10.0, rng) is PinState.SEATED
+    assert pins.step(MatingError.ideal(lateral_m=0.3 * MM, tilt_rad=2 * DEG), 10.0,
+                     rng) is PinState.SLIDING
+    assert pins.step(MatingError.ideal(gap_m=2 * MM), 0.0, rng) is PinState.SLIDING
     assert pins.step(MatingError.ideal(gap_m=4 * MM), 0.0, rng) is PinState.ENTERING
+
+
+def test_held_pins_are_seated_only_at_the_seated_pose() -> None:
+    """A latch holds the pins wherever the plates are; they count as seated only within the play."""
+    rng = np.random.default_rng(0)
+    pins = PinSet()
+    assert pins.step(MatingError.ideal(lateral_m=0.2 * MM), 0.0, rng, held=True) is PinState.SEATED
+    assert pins.step(MatingError.ideal(lateral_m=2.0 * MM), 0.0, rng, held=True) is PinState.STRAINED
+    assert pins.step(MatingError.ideal(tilt_rad=3 * DEG), 0.0, rng, held=True) is PinState.STRAINED
+    assert pins.step(MatingError.ideal(gap_m=0.8 * MM), 0.0, rng, held=True) is PinState.STRAINED
+    assert pins.step(MatingError.ideal(), 0.0, rng, held=True) is PinState.SEATED
 
 
 # ---------------------------------------------------------------- latches
@@ -303,9 +319,9 @@ def test_connector_g3_passive_dock_outside_tolerance_never() -> None:
     assert st.pins is PinState.SEATED and not st.held
     st = c.step(DT, good, 20.0)
     assert st.held and st.latched_now and st.orientation == 2
-    # Separating without heating: the latch holds (the weld would too).
+    # Pulled apart without heating: the latch holds, off the seated pose.
     st = c.step(DT, MatingError.ideal(gap_m=5 * MM), 0.0)
-    assert st.held and st.pins is PinState.SEATED
+    assert st.held and st.pins is PinState.STRAINED
     bad = Connector("G3", rng=np.random.default_rng(5))
     for _ in range(100):
         st = bad.step(DT, MatingError.ideal(lateral_m=3.5 * MM), 40.0)
