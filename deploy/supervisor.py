@@ -19,32 +19,20 @@ from bus.catalogue import (ELECTION, FACE_CONTACT, JOINT_COMMAND, MISSION, PHASE
                            SIM_STATUS, TOPOLOGY, TRUTH, liveliness_key)
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
-from coordinator.docking import REASONS
+from bus.reasons import PHASES as PHASE_NAMES
+from bus.reasons import describe, describe_wait, reason_name
 from coordinator.kinematics import face_offset, mated_pose, nearest_orientation
 from coordinator.topology import Contact, Topology
+from deploy import judge
+from deploy.judge import Check, DockState
 from deploy.progress import Progress
 from physics.latch import PlatePose, matrix_from_quat, mating_error
 from physics.model import frame_pose
 from physics.plates import bolted_pairs
 from physics.scenario import Scenario
 
-PHASE_NAMES = {pb.LONG_RANGE: "long_range", pb.MEDIUM_RANGE: "medium_range",
-               pb.SHORT_RANGE: "short_range", pb.LATCH: "latch", pb.RELEASE: "release"}
-# Where long range must end (paper III and the brief, section 5): inside the
-# medium phase's acquisition region, the gap within the band the IR sees.
-ACQUISITION = {"lateral_mm": 30.0, "roll_deg": 20.0, "pitch_deg": 40.0, "yaw_deg": 40.0}
-IR_BAND_MM = {"G2": (20.0, 50.0), "G3": (10.0, 50.0)}
-# Where medium range must end: inside short range's tolerance (paper III-C:
-# pins capture within about 3 mm and 8 degrees).
-MEDIUM_BOUNDS = {"lateral_mm": 3.0, "roll_deg": 8.0, "pitch_deg": 8.0, "yaw_deg": 8.0}
-
 MISSION_NAMES = {pb.MISSION_UNKNOWN: "unknown", pb.MISSION_RUNNING: "running",
                  pb.MISSION_SUCCEEDED: "succeeded", pb.MISSION_FAILED: "failed"}
-
-
-def _beyond(error: dict[str, float], bounds: dict[str, float]) -> list[str]:
-    """The components of a phase's end error past their bounds, as "name value > bound"."""
-    return [f"{k} {error[k]:.1f} > {v:g}" for k, v in bounds.items() if error[k] > v]
 
 
 @dataclass
@@ -60,9 +48,12 @@ class JointResult:
 
 @dataclass
 class Evaluation:
+    """The judge's verdict: success only if every check passed; ``failure`` the first that did not."""
+
     success: bool
     failure: str
     joints: list[JointResult] = field(default_factory=list)
+    checks: list[Check] = field(default_factory=list)
 
 
 class Supervisor:
@@ -79,6 +70,7 @@ class Supervisor:
         node.subscribe(MISSION, self._on_mission)
         node.subscribe(ELECTION, lambda m, k: self.terms.setdefault(m.epoch, m.leader))
         self.phases: list[dict[str, Any]] = []
+        self.phase_states: dict[int, DockState] = {}   # phase index -> the truth at its end
         self.commanded: dict[int, float] = {}
         node.subscribe(PHASE, self._on_phase)
         node.subscribe(JOINT_COMMAND, lambda m, k: self.commanded.__setitem__(
@@ -117,7 +109,7 @@ class Supervisor:
             doing = "starting"
         elif self.scenario.task.kind == "dock":
             doing = (f"mission {MISSION_NAMES[self.mission.state]} "
-                     f"({PHASE_NAMES.get(self.mission.detail, 'starting')})")
+                     f"({PHASE_NAMES.get(self.mission.phase, 'starting')})")
         else:
             doing = (f"mission {MISSION_NAMES[self.mission.state]} "
                      f"({self.mission.detail} joints at target)")
@@ -145,7 +137,8 @@ class Supervisor:
             if method:
                 last["method"] = method
             if not msg.ok:
-                last["reason"] = REASONS.get(msg.reason, f"reason {msg.reason}")
+                last["reason"] = reason_name(msg.reason)
+                last["failure"] = describe(msg.reason, msg.value, msg.limit)
 
     def end_error(self, truth: pb.Truth) -> dict[str, float] | None:
         """The moving face's offset from its mated pose on the target face (brief, section 8)."""
@@ -167,6 +160,15 @@ class Supervisor:
                 "lateral_mm": round(e.lateral_m * 1000, 3), "gap_mm": round(e.gap_m * 1000, 3),
                 "roll_deg": round(math.degrees(abs(e.roll_rad)), 3),
                 "pitch_deg": round(pitch, 3), "yaw_deg": round(yaw, 3), "orientation": k}
+
+    def dock_state(self, truth: pb.Truth) -> DockState:
+        """The docking faces in ``truth``: their end error and the connection between them."""
+        faces = set(self.scenario.task.docking_faces)
+        conn = next((c for c in truth.connections
+                     if {(c.module_a, c.face_a), (c.module_b, c.face_b)} == faces), None)
+        if conn is None:
+            return DockState(self.end_error(truth))
+        return DockState(self.end_error(truth), bool(conn.held), int(conn.pins))
 
     def released_mm(self, truth: pb.Truth) -> float | None:
         """How far the released plate ended from where it was held: its peer or its frame."""
@@ -192,9 +194,13 @@ class Supervisor:
     def _on_truth(self, msg: pb.Truth, key: str) -> None:
         self.last_truth = msg
         stamp = msg.header.stamp_ns / 1e9
-        for phase in self.phases:
+        for i, phase in enumerate(self.phases):
             if phase["end_s"] is not None and phase["end_error"] is None and stamp >= phase["end_s"]:
-                phase["end_error"] = self.end_error(msg)
+                state = self.dock_state(msg)
+                self.phase_states[i] = state
+                phase["end_error"] = state.error
+                phase["held"] = state.held
+                phase["pins"] = judge.PINS_NAMES.get(state.pins, str(state.pins))
                 if phase["name"] == "release":
                     phase["released_mm"] = self.released_mm(msg)
         # Truth is the physics server's heartbeat: everything the robot sent
@@ -212,85 +218,130 @@ class Supervisor:
                                                      reason=reason))
 
     # -- evaluation ---------------------------------------------------------
-    def evaluate(self, aborted: str = "") -> Evaluation:
-        """Judge the run: the mission's own verdict, checked against ground truth."""
-        task = self.scenario.task
+    def _joint_results(self) -> list[JointResult]:
         initial = {s.module_id: s.joint_deg for c in self.scenario.chains for s in c.segments}
-        joints = []
-        if self.last_truth is not None:
-            for jt in self.last_truth.joints:
-                # what the coordinator commanded last (on the bus), or the starting angle
-                commanded = self.commanded.get(jt.module_id, initial.get(jt.module_id, 0.0))
-                joints.append(JointResult(jt.module_id, commanded, math.degrees(jt.angle_rad)))
-        if aborted:
-            return Evaluation(False, aborted, joints)
         if self.last_truth is None:
-            return Evaluation(False, "no ground truth was received", joints)
+            return []
+        # what the coordinator commanded last (on the bus), or the starting angle
+        return [JointResult(jt.module_id,
+                            self.commanded.get(jt.module_id, initial.get(jt.module_id, 0.0)),
+                            math.degrees(jt.angle_rad)) for jt in self.last_truth.joints]
+
+    def mission_check(self) -> Check:
+        """The coordinator's own verdict; a failure says where, why and with what figure."""
         state = self.mission.state if self.mission else pb.MISSION_UNKNOWN
-        if state != pb.MISSION_SUCCEEDED:
-            why = ("the coordinator never reported" if self.mission is None
-                   else f"the coordinator reported the mission {MISSION_NAMES[state]}")
-            if self.status is not None and self.status.detail == "max_duration_s reached":
-                why += f" before max_duration_s ({self.scenario.time.max_duration_s:g} s)"
-            return Evaluation(False, why, joints)
-        if task.kind == "dock":
-            return self._evaluate_dock(joints)
-        bad = [j for j in joints if j.error_deg > task.tolerance_deg]
-        if bad:
-            worst = max(bad, key=lambda j: j.error_deg)
-            return Evaluation(False, f"module {worst.module_id} ended {worst.error_deg:.2f} deg "
-                              f"from its commanded angle (tolerance {task.tolerance_deg:g})", joints)
-        return Evaluation(True, "", joints)
+        if state == pb.MISSION_SUCCEEDED:
+            return Check("mission", True, "the coordinator reported the mission succeeded",
+                         {"state": "succeeded"})
+        m = self.mission
+        phase = PHASE_NAMES.get(m.phase, "") if m else ""
+        where = f"{phase.replace('_', ' ')}: " if phase else ""
+        if m is None:
+            detail = "the coordinator never reported on the mission"
+        elif state == pb.MISSION_FAILED:
+            detail = where + describe(m.reason, m.value, m.limit)
+        elif self.status is not None and self.status.detail == "max_duration_s reached":
+            detail = (f"max_duration_s ({self.scenario.time.max_duration_s:g} s) reached"
+                      + (f" in {phase.replace('_', ' ')}" if phase else "") + ", "
+                      + describe_wait(m.reason, m.value, m.limit))
+        else:
+            detail = (f"the run ended with the mission still {MISSION_NAMES[state]}"
+                      + (f" in {phase.replace('_', ' ')}" if phase else "") + ", "
+                      + describe_wait(m.reason, m.value, m.limit))
+        figures = {"state": MISSION_NAMES[state]}
+        if m is not None and m.reason:
+            figures.update(reason=reason_name(m.reason), value=round(m.value, 3),
+                           limit=round(m.limit, 3))
+        return Check("mission", False, detail, figures, {"state": "succeeded"})
 
-    def _evaluate_dock(self, joints: list[JointResult]) -> Evaluation:
-        names = [p["name"] for p in self.phases]
-        missing = [ph for ph in self.scenario.task.phases if ph not in names]
-        if missing:
-            return Evaluation(False, f"the coordinator never ran {', '.join(missing)}", joints)
-        for phase in self.phases:
-            if not phase["ok"]:
-                return Evaluation(False, f"{phase['name']} ended without reaching its goal", joints)
-            err = phase["end_error"]
-            if err is None:
-                return Evaluation(False, f"no ground truth after {phase['name']} ended", joints)
-            if phase["name"] == "long_range":
-                low, high = IR_BAND_MM[self.scenario.generation.name]
-                over = _beyond(err, ACQUISITION)
-                if not low <= err["gap_mm"] <= high:
-                    over.append(f"gap {err['gap_mm']:.1f} mm outside the IR band {low:g}-{high:g}")
-                if over:
-                    return Evaluation(False, "long range ended outside the acquisition region: "
-                                      + ", ".join(over), joints)
-            elif phase["name"] == "medium_range":
-                over = _beyond(err, MEDIUM_BOUNDS)
-                if over:
-                    return Evaluation(False, "medium range ended outside the short range's "
-                                      "tolerance: " + ", ".join(over), joints)
-        return self._evaluate_connections(joints)
+    def evaluate(self, aborted: str = "") -> Evaluation:
+        """Judge the run by ground truth, check by check (``deploy.judge``)."""
+        joints = self._joint_results()
+        if aborted:
+            return Evaluation(False, aborted, joints, [Check("run", False, aborted)])
+        if self.last_truth is None:
+            why = "no ground truth was received"
+            return Evaluation(False, why, joints, [Check("run", False, why)])
+        checks = [self.mission_check()]
+        if self.scenario.task.kind == "dock":
+            checks += self._dock_checks()
+        else:
+            checks.append(self._joints_check(joints))
+        failed = [c for c in checks if not c.ok]
+        return Evaluation(not failed, judge.first_failure(checks), joints, checks)
 
-    def _evaluate_connections(self, joints: list[JointResult]) -> Evaluation:
-        """Latched where the task docks, released where it asks and nowhere else (truth)."""
-        task = self.scenario.task
-        assert self.last_truth is not None
-        held = {frozenset(((c.module_a, c.face_a), (c.module_b, c.face_b)))
-                for c in self.last_truth.connections if c.held and c.module_b}
-        mounted = {(c.module_a, c.face_a) for c in self.last_truth.connections
-                   if c.held and not c.module_b}
+    def _joints_check(self, joints: list[JointResult]) -> Check:
+        tol = self.scenario.task.tolerance_deg
+        worst = max(joints, key=lambda j: j.error_deg, default=None)
+        figures = {"worst_error_deg": round(worst.error_deg, 3) if worst else 0.0}
+        if worst is None or worst.error_deg <= tol:
+            return Check("joints", True, "every joint at its commanded angle", figures,
+                         {"error_deg": tol})
+        return Check("joints", False, f"module {worst.module_id} ended {worst.error_deg:.2f}° "
+                     f"from its commanded angle (tolerance {tol:g}°)", figures, {"error_deg": tol})
+
+    def _dock_checks(self) -> list[Check]:
+        task, truth = self.scenario.task, self.last_truth
+        assert truth is not None
+        checks = [self._phases_check()]
+        ran = {p["name"]: p for p in self.phases if p["end_s"] is not None}
+        gen = self.scenario.generation.name
+        for name in ("long_range", "medium_range", "short_range"):
+            if name in task.phases and name in ran:
+                bound = judge.phase_bound(name, gen)
+                assert bound is not None
+                checks.append(judge.check_phase_end(name, ran[name]["end_error"], bound))
         dock = frozenset(task.docking_faces)
         undock = task.release in dock
-        if "latch" in task.phases and (dock in held) == undock:
-            return Evaluation(False, "ground truth: the docking faces are "
-                              + ("still latched after the release" if undock else "not latched"),
-                              joints)
-        for chain in self.scenario.chains:
-            plate = (chain.segments[0].module_id, 0)
-            if chain.mount != "latched":
-                continue
-            if (plate in mounted) == (task.release == plate):
-                what = "is still on" if plate in mounted else "left"
-                return Evaluation(False, f"ground truth: plate {list(plate)} {what} its frame, "
-                                  "against the task", joints)
-        return Evaluation(True, "", joints)
+        latch = next((i for i, p in enumerate(self.phases) if p["name"] == "latch"), None)
+        if "latch" in task.phases and latch is not None and "latch" in ran:
+            at_end = self.phase_states.get(latch, DockState(None))
+            checks.append(judge.check_docked("latch", at_end, "at the end of latch"))
+        if "latch" in task.phases and not undock:
+            checks.append(judge.check_docked("docked", self.dock_state(truth),
+                                             "at the end of the run"))
+        if task.release is not None and "release" in task.phases:
+            checks.append(judge.check_released(task.release, self.released_mm(truth),
+                                               self._still_connected(task.release)))
+        mounts = {(c.segments[0].module_id, 0): self._mounted((c.segments[0].module_id, 0))
+                  for c in self.scenario.chains if c.mount == "latched"}
+        if mounts:
+            checks.append(judge.check_mounts(mounts, task.release))
+        checks.append(judge.check_topology(self.topology_fields()))
+        return checks
+
+    def _phases_check(self) -> Check:
+        names = [p["name"] for p in self.phases]
+        missing = [ph for ph in self.scenario.task.phases if ph not in names]
+        failed = next((p for p in self.phases if p["ok"] is not True), None)
+        figures = {"ran": names, "failed": failed["name"] if failed else None}
+        bound = {"phases": list(self.scenario.task.phases), "ok": True}
+        if failed is not None:
+            why = failed.get("failure") or ("it never ended" if failed["ok"] is None
+                                            else "it did not reach its goal")
+            return Check("phases", False, f"{failed['name'].replace('_', ' ')}: {why}",
+                         figures, bound)
+        if missing:
+            return Check("phases", False, f"the coordinator never ran {', '.join(missing)}",
+                         figures, bound)
+        return Check("phases", True, "every phase of the task reached its goal", figures, bound)
+
+    def _mounted(self, plate: tuple[int, int]) -> bool:
+        assert self.last_truth is not None
+        return any(c.held and not c.module_b and (c.module_a, c.face_a) == plate
+                   for c in self.last_truth.connections)
+
+    def _still_connected(self, plate: tuple[int, int]) -> bool:
+        """Whether the released plate is still connected to its peer (or its frame) in truth."""
+        assert self.last_truth is not None
+        dock = set(self.scenario.task.docking_faces)
+        for c in self.last_truth.connections:
+            a, b = (c.module_a, c.face_a), (c.module_b, c.face_b)
+            if plate in dock and {a, b} == dock:
+                return True
+            if plate not in dock and a == plate:
+                return True
+        return False
 
     def coordinator_fields(self) -> dict[str, Any]:
         """Who coordinated, as the robot announced it (brief, section 8)."""

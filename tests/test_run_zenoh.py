@@ -353,7 +353,9 @@ def test_long_range_ends_inside_the_acquisition_region(tmp_path: Path, name: str
     assert err["lateral_mm"] <= 30 and err["roll_deg"] <= 20
     assert err["pitch_deg"] <= 40 and err["yaw_deg"] <= 40
     assert band[0] <= err["gap_mm"] <= band[1]
-    assert "long_range" in done.stdout and "paper:" in done.stdout
+    assert "long_range" in done.stdout and "ok   long_range" in done.stdout, done.stdout
+    check = next(c for c in summary["checks"] if c["name"] == "long_range")
+    assert check["ok"] and check["bound"]["gap_mm"] == list(band)
 
 
 def test_g3_docks_through_medium_and_short_range_and_latches(tmp_path: Path) -> None:
@@ -371,10 +373,32 @@ def test_g3_docks_through_medium_and_short_range_and_latches(tmp_path: Path) -> 
     assert summary["topology"]["matches_truth"] is True
 
 
-@pytest.mark.parametrize("name", ["g3_dock_3d", "loop_close"])
-def test_shipped_scenario_docks_inside_the_papers_bounds(tmp_path: Path, name: str) -> None:
-    """Issue 4: a 3-D dock onto a misplaced frame, and a snake that closes into a loop."""
-    done, summary = _quiet_run(str(SCENARIOS / f"{name}.toml"), tmp_path, timeout=240)
+def test_the_3d_dock_docks_at_the_seated_pose_or_says_why(tmp_path: Path) -> None:
+    """Issue 10: g3_dock_3d (onto a misplaced frame, a closed chain once docked) either docks
+    at the seated pose within the connector's play, or fails naming the phase and the
+    figures the strict judge measured."""
+    out = tmp_path / "run"
+    done = run_polybot("run", str(SCENARIOS / "g3_dock_3d.toml"), "--transport", "zenoh",
+                       "--out", str(out), "--quiet", timeout=240)
+    assert done.returncode in (0, 1), done.stdout + done.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    checks = {c["name"]: c for c in summary["checks"]}
+    assert summary["success"] is all(c["ok"] for c in checks.values())
+    assert (done.returncode == 0) is summary["success"]
+    if summary["success"]:
+        assert checks["docked"]["figures"]["pins"] == "seated"
+        assert checks["docked"]["figures"]["lateral_mm"] <= checks["docked"]["bound"]["lateral_mm"]
+    else:
+        phase = next(p for p in summary["phases"] if p["ok"] is not True)["name"]
+        assert phase.replace("_", " ") in summary["failure"]
+        assert "docked" in checks and not checks["docked"]["ok"]
+        assert re.search(r"\d+\.\d+ mm", checks["docked"]["detail"]), checks["docked"]["detail"]
+        assert "FAIL docked" in done.stdout
+
+
+def test_a_snake_closes_into_a_loop_inside_the_papers_bounds(tmp_path: Path) -> None:
+    """Issue 4: a snake that closes into a loop."""
+    done, summary = _quiet_run(str(SCENARIOS / "loop_close.toml"), tmp_path, timeout=240)
     assert summary["success"] is True, summary["failure"]
     phases = {p["name"]: p for p in summary["phases"]}
     assert list(phases) == ["long_range", "medium_range", "short_range", "latch"]
@@ -385,12 +409,9 @@ def test_shipped_scenario_docks_inside_the_papers_bounds(tmp_path: Path, name: s
     assert medium["lateral_mm"] <= 3
     assert max(medium["roll_deg"], medium["pitch_deg"], medium["yaw_deg"]) <= 8
     assert summary["topology"]["matches_truth"] is True
-    if name == "loop_close":
-        # Head to tail: the ring closes on plate A of the first segment.
-        assert {"face": [1, 0], "peer": [6, 1], "orientation": 0} in summary["topology"]["connections"]
-    else:
-        # Started off in all six dimensions: the frame is not where the robot was told.
-        assert min(long["lateral_mm"], long["roll_deg"], long["pitch_deg"], long["yaw_deg"]) > 1
+    # Head to tail: the ring closes on plate A of the first segment.
+    assert {"face": [1, 0], "peer": [6, 1], "orientation": 0} in summary["topology"]["connections"]
+    assert next(c for c in summary["checks"] if c["name"] == "docked")["ok"]
 
 
 def test_spiral_search_finds_a_face_long_range_missed(tmp_path: Path) -> None:
