@@ -2,12 +2,14 @@
 
 Trial ``i`` is :func:`physics.trial.trial_scenario`: its own seed (new
 hardware draws), a jittered start and the other chains' frames off where
-they are declared, within the scenario's ``[eval]`` spreads. A trial is one
-lockstep run (``local`` or ``zenoh``: the same trial gives the same result
-on either). :func:`aggregate` turns the per-trial summaries into
-``eval.json``: success with a 95 % Wilson interval overall and per phase,
-the end-error distribution of each phase, and the failures counted by phase
-and reason. :func:`write_plots` draws them.
+they are declared, within the scenario's ``[eval]`` spreads, drawn from one
+of two seed streams: ``evaluation`` (held out: what is reported) or
+``tuning`` (what tests and tuning use). A trial is one lockstep run
+(``local`` or ``zenoh``: the same trial gives the same result on either).
+:func:`aggregate` turns the per-trial summaries into ``eval.json``: success
+with a 95 % Wilson interval overall and per phase, the end-error
+distribution of each phase, and the failures counted by phase, by the
+judge's check and by reason. :func:`write_plots` draws them.
 """
 
 from __future__ import annotations
@@ -26,14 +28,20 @@ from typing import Any
 import numpy as np
 
 from bus.errors import PolybotError
-from deploy.supervisor import ACQUISITION, MEDIUM_BOUNDS
-from physics.trial import trial_scenario
+from deploy.judge import phase_bound
+from physics import bounds
+from physics.trial import check_stream, trial_scenario
 
 Z95 = 1.959963984540054    # two-sided 95 % normal quantile
 ERROR_KEYS = ("translation_mm", "lateral_mm", "gap_mm", "roll_deg", "pitch_deg", "yaw_deg")
-# The bounds at the end of each phase, as the supervisor judges them (brief, section 5).
-PHASE_BOUNDS = {"long_range": ACQUISITION, "medium_range": MEDIUM_BOUNDS,
-                "short_range": MEDIUM_BOUNDS}
+ANGLES = ("roll_deg", "pitch_deg", "yaw_deg")
+
+
+def phase_bounds(generation: str) -> dict[str, bounds.PoseBound]:
+    """The bound of each phase's end error, as the judge applies it (``deploy.judge``)."""
+    out = {name: phase_bound(name, generation)
+           for name in ("long_range", "medium_range", "short_range")}
+    return {**{k: v for k, v in out.items() if v is not None}, "latch": bounds.SEATED}
 
 
 # ------------------------------------------------------------------ running
@@ -44,6 +52,7 @@ class TrialJob:
     transport: str
     out_dir: str
     record: bool
+    stream: str = "evaluation"
 
 
 def run_trial(job: TrialJob) -> dict[str, Any]:
@@ -53,7 +62,7 @@ def run_trial(job: TrialJob) -> dict[str, Any]:
     from physics.scenario import load_scenario
 
     logging.basicConfig(level=logging.ERROR)
-    scenario = trial_scenario(load_scenario(job.scenario_path), job.index)
+    scenario = trial_scenario(load_scenario(job.scenario_path), job.index, job.stream)
     out = Path(job.out_dir)
     try:
         if job.transport == "local":
@@ -67,9 +76,11 @@ def run_trial(job: TrialJob) -> dict[str, Any]:
                                record=job.record)
         summary = dict(result.summary)
     except Exception as err:   # noqa: BLE001 - one broken trial is a failed trial, not a lost eval
-        summary = {"seed": scenario.seed, "success": False, "phases": [],
-                   "failure": f"the trial could not run: {type(err).__name__}: {err}"}
-    summary["trial"] = job.index
+        why = f"the trial could not run: {type(err).__name__}: {err}"
+        summary = {"seed": scenario.seed, "success": False, "phases": [], "failure": why,
+                   "checks": [{"name": "run", "ok": False, "detail": why, "figures": {},
+                               "bound": {}}]}
+    summary["trial"], summary["stream"] = job.index, job.stream
     try:
         out.mkdir(parents=True, exist_ok=True)
         (out / "summary.json").write_text(json.dumps(summary, indent=2))
@@ -80,15 +91,17 @@ def run_trial(job: TrialJob) -> dict[str, Any]:
 
 def run_trials(scenario_path: str, trials: int, transport: str, jobs: int, out_dir: Path,
                record: bool = False,
-               on_result: Callable[[dict[str, Any], int, int], None] | None = None
-               ) -> list[dict[str, Any]]:
-    """Run ``trials`` trials on ``jobs`` worker processes; their summaries in trial order."""
+               on_result: Callable[[dict[str, Any], int, int], None] | None = None,
+               stream: str = "evaluation") -> list[dict[str, Any]]:
+    """Run ``trials`` trials of ``stream`` on ``jobs`` worker processes; their summaries in
+    trial order."""
     if trials < 1:
         raise PolybotError(f"--trials {trials}: need at least one trial; pass e.g. --trials 20")
     if jobs < 1:
         raise PolybotError(f"--jobs {jobs}: need at least one worker; pass e.g. --jobs 2")
+    check_stream(stream)
     work = [TrialJob(scenario_path, i, transport, str(out_dir / "trials" / f"trial-{i:04d}"),
-                     record) for i in range(trials)]
+                     record, stream) for i in range(trials)]
     results: list[dict[str, Any]] = []
     ctx = mp.get_context("spawn")    # never fork a process that may hold a Zenoh session
     with ctx.Pool(processes=min(jobs, trials)) as pool:
@@ -143,9 +156,16 @@ def reason_kind(failure: str) -> str:
     return re.sub(r"-?\d+(\.\d+)?", "#", failure or "unknown")
 
 
-def aggregate(summaries: Iterable[dict[str, Any]], phases: Iterable[str]) -> dict[str, Any]:
+def failed_check(summary: dict[str, Any]) -> str:
+    """The first of the judge's checks that failed (``""`` if the trial succeeded)."""
+    return next((c["name"] for c in summary["checks"] if not c["ok"]), "")
+
+
+def aggregate(summaries: Iterable[dict[str, Any]], phases: Iterable[str],
+              generation: str) -> dict[str, Any]:
     """What the trials add up to (module doc); ``phases`` are the task's, in order."""
     runs = list(summaries)
+    limits = phase_bounds(generation)
     phases = list(phases)
     out: dict[str, Any] = {"trials": len(runs),
                            "overall": _rate(sum(1 for s in runs if s.get("success")), len(runs)),
@@ -159,14 +179,20 @@ def aggregate(summaries: Iterable[dict[str, Any]], phases: Iterable[str]) -> dic
         entry: dict[str, Any] = {"reached": len(reached), **_rate(len(ok), len(reached))}
         entry["end_error"] = {k: _distribution([e[k] for e in errors]) for k in ERROR_KEYS
                               if errors}
-        if name in PHASE_BOUNDS and errors:
-            bound = PHASE_BOUNDS[name]
-            inside = sum(1 for e in errors if all(e[k] <= v for k, v in bound.items()))
-            entry["within_bound"] = {**bound, **_rate(inside, len(errors))}
+        released = [p["released_mm"] for p in reached if p.get("released_mm") is not None]
+        if released:
+            entry["released_mm"] = _distribution(released)
+        if name in limits and errors:
+            bound = limits[name]
+            inside = sum(1 for e in errors if not bound.beyond(e))
+            entry["within_bound"] = {**bound.as_dict(), **_rate(inside, len(errors))}
         out["phases"][name] = entry
-    by_phase = Counter(failed_phase(s, phases) for s in runs if not s.get("success"))
-    reasons = Counter(reason_kind(s.get("failure", "")) for s in runs if not s.get("success"))
+    failed = [s for s in runs if not s.get("success")]
+    by_phase = Counter(failed_phase(s, phases) for s in failed)
+    by_check = Counter(failed_check(s) for s in failed)
+    reasons = Counter(reason_kind(s.get("failure", "")) for s in failed)
     out["failures"] = {"by_phase": dict(by_phase.most_common()),
+                       "by_check": dict(by_check.most_common()),
                        "by_reason": dict(reasons.most_common())}
     wall = [s["wall_time_s"] for s in runs if "wall_time_s" in s]
     out["wall_time_s"] = _distribution(wall) if wall else None
@@ -175,7 +201,7 @@ def aggregate(summaries: Iterable[dict[str, Any]], phases: Iterable[str]) -> dic
 
 # ------------------------------------------------------------------ plotting
 def write_plots(result: dict[str, Any], summaries: list[dict[str, Any]], out_dir: Path,
-                title: str) -> list[Path]:
+                title: str, generation: str) -> list[Path]:
     """``end_error.png`` (per phase, against the paper's bound) and ``failures.png``."""
     import matplotlib
 
@@ -183,6 +209,7 @@ def write_plots(result: dict[str, Any], summaries: list[dict[str, Any]], out_dir
     import matplotlib.pyplot as plt
 
     phases = list(result["phases"])
+    limits = phase_bounds(generation)
     paths = []
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     for ax, key, unit in ((axes[0], "lateral", "mm"), (axes[1], "angle", "°")):
@@ -198,12 +225,12 @@ def write_plots(result: dict[str, Any], summaries: list[dict[str, Any]], out_dir
                 jitter = np.random.default_rng(i).uniform(-0.15, 0.15, len(vals))
                 ax.scatter(np.full(len(vals), i) + jitter, vals, s=12, alpha=0.6)
                 ax.boxplot([vals], positions=[i], widths=0.5, showfliers=False)
-            if name in PHASE_BOUNDS:
-                bound = PHASE_BOUNDS[name]
-                b = (bound["lateral_mm"] if key == "lateral"
-                     else max(bound["roll_deg"], bound["pitch_deg"], bound["yaw_deg"]))
+            if name in limits:
+                bound = limits[name]
+                b = (bound.lateral_mm if key == "lateral"
+                     else max(bound.roll_deg, bound.pitch_deg, bound.yaw_deg))
                 ax.hlines(b, i - 0.4, i + 0.4, colors="crimson", linestyles="--",
-                          label="paper's bound" if i == 0 else None)
+                          label="the judge's bound" if i == 0 else None)
         ax.set_xticks(range(len(phases)), [p.replace("_", " ") for p in phases])
         ax.set_ylabel(f"end error, {key} ({unit}, ground truth)")
         ax.set_yscale("symlog", linthresh=1.0)
@@ -216,14 +243,16 @@ def write_plots(result: dict[str, Any], summaries: list[dict[str, Any]], out_dir
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
 
-    fig, ax = plt.subplots(figsize=(6.5, 3.6))
-    labels = phases + ["bounds"]
-    counts = [result["failures"]["by_phase"].get(name, 0) for name in labels]
+    fig, ax = plt.subplots(figsize=(7.5, 3.6))
+    by_check = result["failures"]["by_check"]
+    labels = list(by_check) or ["none"]
+    counts = [by_check.get(name, 0) for name in labels]
     ax.bar(range(len(labels)), counts, color="indianred")
     ax.set_xticks(range(len(labels)), [p.replace("_", " ") for p in labels])
     ax.set_ylabel("failed trials")
     overall = result["overall"]
-    ax.set_title(f"{title}: failures by phase; success {overall['successes']}/{overall['trials']}")
+    ax.set_title(f"{title}: the first check each failed trial failed; "
+                 f"success {overall['successes']}/{overall['trials']}", fontsize=10)
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     paths.append(out_dir / "failures.png")
@@ -234,28 +263,33 @@ def write_plots(result: dict[str, Any], summaries: list[dict[str, Any]], out_dir
 
 def evaluate(scenario_path: str, trials: int, transport: str, jobs: int, out_dir: Path,
              record: bool = False,
-             on_result: Callable[[dict[str, Any], int, int], None] | None = None
-             ) -> dict[str, Any]:
-    """Run the trials, write ``eval.json`` and the plots into ``out_dir``; the aggregate."""
+             on_result: Callable[[dict[str, Any], int, int], None] | None = None,
+             stream: str = "evaluation") -> dict[str, Any]:
+    """Run the trials of ``stream``, write ``eval.json`` and the plots into ``out_dir``; the
+    aggregate."""
     from physics.scenario import load_scenario
 
     scenario = load_scenario(scenario_path)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
-    summaries = run_trials(scenario_path, trials, transport, jobs, out_dir, record, on_result)
+    summaries = run_trials(scenario_path, trials, transport, jobs, out_dir, record, on_result,
+                           stream)
     wall = time.monotonic() - t0
     phases = scenario.task.phases if scenario.task.kind == "dock" else ()
+    gen = scenario.generation.name
     result = {"scenario": scenario.name, "scenario_path": scenario_path, "seed": scenario.seed,
-              "transport": transport, "jobs": jobs,
+              "stream": stream, "transport": transport, "jobs": jobs,
               "spreads": {"joint_jitter_deg": scenario.evaluation.joint_jitter_deg,
                           "frame_jitter_mm": scenario.evaluation.frame_jitter_mm,
                           "frame_jitter_deg": scenario.evaluation.frame_jitter_deg},
-              **aggregate(summaries, phases),
+              **aggregate(summaries, phases, gen),
               "eval_wall_time_s": round(wall, 2),
               "trials_per_minute": round(trials / wall * 60.0, 2),
               "per_trial": [{"trial": s["trial"], "seed": s["seed"], "success": s["success"],
-                             "failure": s.get("failure", ""),
-                             "failed_phase": failed_phase(s, phases)} for s in summaries]}
+                             "failure": s["failure"],
+                             "failed_phase": failed_phase(s, phases),
+                             "failed_check": failed_check(s)} for s in summaries]}
     (out_dir / "eval.json").write_text(json.dumps(result, indent=2))
-    result["plots"] = [str(p) for p in write_plots(result, summaries, out_dir, scenario.name)]
+    result["plots"] = [str(p) for p in write_plots(result, summaries, out_dir, scenario.name,
+                                                   gen)]
     return result

@@ -126,7 +126,8 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
         physics = _spawn("physics", None,
                          ["physics.process", scenario_path or scenario.path,
                           *(["--seed", str(scenario.seed)] if scenario.trial is None else
-                            ["--seed", str(scenario.trial[0]), "--trial", str(scenario.trial[1])]),
+                            ["--seed", str(scenario.trial[0]), "--trial", str(scenario.trial[1]),
+                             "--stream", scenario.trial[2]]),
                           "--mode", mode, "--expect-supervisor",
                           *(["--expect-recorder"] if record else []), *child_zenoh],
                          logs)

@@ -77,7 +77,7 @@ def _scenario(summary: dict[str, Any]) -> Any:
                            "folder the run was made in")
     base = load_scenario(path)
     if "trial" in summary:
-        return trial_scenario(base, int(summary["trial"]))
+        return trial_scenario(base, int(summary["trial"]), summary["stream"])
     return base.with_seed(int(summary["seed"]))
 
 

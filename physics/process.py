@@ -10,9 +10,9 @@ import sys
 from bus.catalogue import liveliness_key
 from bus.errors import PolybotError
 from bus.node import Node
-from deploy.child import add_zenoh_args, open_child_transport, watch_parent
+from bus.child import add_zenoh_args, open_child_transport, watch_parent
 from physics.scenario import load_scenario
-from physics.trial import trial_scenario
+from physics.trial import STREAMS, trial_scenario
 from physics.server import MODES, PhysicsServer
 
 
@@ -22,6 +22,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=None)
     parser.add_argument("--trial", type=int, default=None,
                         help="run trial N of the scenario (polybot eval; physics/trial.py)")
+    parser.add_argument("--stream", choices=STREAMS, default="evaluation",
+                        help="the seed stream of --trial")
     parser.add_argument("--mode", choices=MODES, default="lockstep")
     parser.add_argument("--expect-recorder", action="store_true")
     parser.add_argument("--expect-supervisor", action="store_true",
@@ -32,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         scenario = load_scenario(args.scenario).with_seed(args.seed)
         if args.trial is not None:
-            scenario = trial_scenario(scenario, args.trial)
+            scenario = trial_scenario(scenario, args.trial, args.stream)
         transport = open_child_transport(args)
     except PolybotError as err:
         print(f"polybot-physics: {err}", file=sys.stderr)

@@ -172,8 +172,8 @@ class Scenario:
     task: Task
     errors: ErrorSettings = ErrorSettings()
     evaluation: EvalSettings = EvalSettings()
-    # (base seed, index) when this is a trial of ``polybot eval`` (physics/trial.py).
-    trial: tuple[int, int] | None = None
+    # (base seed, index, seed stream) when this is a trial of ``polybot eval`` (physics/trial.py).
+    trial: tuple[int, int, str] | None = None
 
     @property
     def module_ids(self) -> list[int]:
@@ -233,8 +233,9 @@ class _Reader:
             value_ok = isinstance(value, kinds)
         if not value_ok:
             names = " or ".join(k.__name__ for k in kinds)
+            article = "an" if names[0] in "aeiou" else "a"
             raise self.error(key, f"expected {names}, got {type(value).__name__} {value!r}",
-                             fix or f"write `{key}` as a {names}")
+                             fix or f"write `{key}` as {article} {names}")
         return value
 
     def number(self, key: str, default: Any = ..., *, positive: bool = False) -> float:
@@ -309,10 +310,16 @@ def parse_scenario(raw: dict[str, Any], path: str = "<scenario>") -> Scenario:
             next_id = max(s.module_id for s in chain.segments) + 1
 
     ids = [s.module_id for c in chains for s in c.segments]
-    dup = sorted({i for i in ids if ids.count(i) > 1})
-    if dup:
-        raise top.error("chain[].module_ids", f"module id {dup[0]} is used twice",
-                        "give every segment its own module id")
+    seen: dict[int, int] = {}
+    for index, chain in enumerate(chains):
+        for seg in chain.segments:
+            if seg.module_id in seen:
+                first = seen[seg.module_id]
+                where = "" if first == index else f" (chain[{first}] has it too)"
+                raise top.error(f"chain[{index}].module_ids",
+                                f"module id {seg.module_id} is used twice{where}",
+                                "give every segment its own module id")
+            seen[seg.module_id] = index
     if not ids:
         raise top.error("chain", "the robot has no segment", "add at least one \"segment\" link")
     names = [c.name for c in chains]

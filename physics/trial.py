@@ -1,35 +1,73 @@
 """A scenario's Monte Carlo trial: new hardware, a jittered start, frames not where declared.
 
-Trial ``i`` of a scenario seeded ``s`` is the scenario with its own seed
-(:func:`trial_seed`: every per-part hardware draw is new) and its starting
-joint angles and the other chains' true frames moved by uniform draws
-within the scenario's ``[eval]`` spreads (the robot is still told the
-declared frames). The trial remembers ``(s, i)`` in ``Scenario.trial``, so
-a process given the scenario file, ``s`` and ``i`` rebuilds the same trial.
+Trial ``i`` of a scenario seeded ``s`` in seed stream ``k`` is the scenario
+with its own seed (:func:`trial_seed`: every per-part hardware draw is new)
+and its starting joint angles and the other chains' true frames moved by
+uniform draws within the scenario's ``[eval]`` spreads (the robot is still
+told the declared frames). The trial remembers ``(s, i, k)`` in
+``Scenario.trial``, so a process given the scenario file, ``s``, ``i`` and
+``k`` rebuilds the same trial.
+
+Two streams keep tuning apart from what is reported:
+
+``evaluation``  the held-out stream: ``polybot eval`` and ``polybot paper``
+                report from it, and no test and no tuning ever runs it;
+``tuning``      the development stream: tests, tuning and investigations of
+                failed trials use it, and a constant tuned on trials names
+                them as "tuning trial N of SCENARIO". (It is the stream every
+                trial was drawn from before the two were split.)
+
+With ``POLYBOT_HELD_OUT=forbid`` in the environment (the test suite sets it)
+no trial of the evaluation stream can be built, so no test touches it.
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import replace
 
 import numpy as np
 
+from bus.errors import PolybotError
+
 from physics.scenario import Chain, Scenario
 
-EVAL_TAG = 0xE7A1          # keeps the trials' draws apart from every other seeded draw
+STREAMS = ("evaluation", "tuning")
+TUNING_TAG = 0xE7A1         # keeps the trials' draws apart from every other seeded draw
+EVALUATION_TAG = 0x4E1D0    # the held-out stream's own tag
 
 
-def trial_seed(seed: int, index: int) -> int:
-    """The seed of trial ``index`` of a scenario seeded ``seed`` (stable across versions)."""
-    return int(np.random.default_rng([seed, index, EVAL_TAG]).integers(0, 2 ** 31 - 1))
+def _entropy(seed: int, index: int, stream: str) -> list[int]:
+    if stream == "tuning":
+        return [seed, index, TUNING_TAG]
+    if stream == "evaluation":
+        return [seed, EVALUATION_TAG, index]
+    raise ValueError(f"unknown seed stream {stream!r}: use one of {', '.join(STREAMS)}")
 
 
-def trial_scenario(scenario: Scenario, index: int) -> Scenario:
-    """Trial ``index`` of ``scenario`` (module doc); ``scenario`` is the file as loaded."""
+def check_stream(stream: str) -> None:
+    """Raise the one-line error if trials of ``stream`` may not be run here."""
+    if stream not in STREAMS:
+        raise PolybotError(f"--stream {stream}: use one of {', '.join(STREAMS)}")
+    if stream == "evaluation" and os.environ.get("POLYBOT_HELD_OUT") == "forbid":
+        raise PolybotError("the evaluation seed stream is held out here (POLYBOT_HELD_OUT="
+                           "forbid); use --stream tuning for tests and tuning")
+
+
+def trial_seed(seed: int, index: int, stream: str = "evaluation") -> int:
+    """The seed of trial ``index`` of a scenario seeded ``seed`` in ``stream`` (stable across
+    versions)."""
+    return int(np.random.default_rng(_entropy(seed, index, stream)).integers(0, 2 ** 31 - 1))
+
+
+def trial_scenario(scenario: Scenario, index: int, stream: str = "evaluation") -> Scenario:
+    """Trial ``index`` of ``scenario`` in ``stream`` (module doc); ``scenario`` is the file as
+    loaded."""
     if scenario.trial is not None:
         raise ValueError("a trial's scenario is not the base of another trial")
+    check_stream(stream)
     spread = scenario.evaluation
-    rng = np.random.default_rng([scenario.seed, index, EVAL_TAG, 1])
+    rng = np.random.default_rng([*_entropy(scenario.seed, index, stream), 1])
     limit = scenario.joint_limit_deg
     moving_chain = next((c.name for c in scenario.chains
                          if any(s.module_id == scenario.task.moving for s in c.segments)), None)
@@ -44,8 +82,8 @@ def trial_scenario(scenario: Scenario, index: int) -> Scenario:
             chain = _jitter_frame(chain, rng, spread.frame_jitter_mm, spread.frame_jitter_deg,
                                   scenario.planar)
         chains.append(chain)
-    return replace(scenario, seed=trial_seed(scenario.seed, index), chains=tuple(chains),
-                   trial=(scenario.seed, index))
+    return replace(scenario, seed=trial_seed(scenario.seed, index, stream), chains=tuple(chains),
+                   trial=(scenario.seed, index, stream))
 
 
 def _jitter_frame(chain: Chain, rng: np.random.Generator, mm: float, deg: float,

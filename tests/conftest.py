@@ -23,6 +23,8 @@ SCENARIOS = ROOT / "scenarios"
 TEST_SCENARIOS = Path(__file__).resolve().parent / "scenarios"
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+# No test may touch the held-out evaluation trials (physics/trial.py); children inherit this.
+os.environ["POLYBOT_HELD_OUT"] = "forbid"
 
 
 @pytest.fixture(autouse=True)
