@@ -191,7 +191,7 @@ def inspect_log(path: str | Path) -> LogInfo:
 # ------------------------------------------------------------------ process
 def main(argv: list[str] | None = None) -> int:
     """``python -m bus.recorder``: the recorder as its own process."""
-    from deploy.child import add_zenoh_args, exit_on_signals, open_child_transport, watch_parent
+    from bus.child import add_zenoh_args, exit_on_signals, open_child_transport, watch_parent
 
     parser = argparse.ArgumentParser(prog="polybot-recorder", description=main.__doc__)
     parser.add_argument("--robot", required=True)

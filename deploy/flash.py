@@ -1,22 +1,23 @@
-"""Turn a scenario into what each module is flashed with (and its emulated hardware).
+"""Turn a scenario into what each module is flashed with.
 
-The emulated clock's offset and drift come from :mod:`physics.variation`,
-the same draw the physics server uses.
+Only what a real board would be flashed with: the robot's declared
+configuration and the task. Nothing of the trial (jitter, frame errors,
+hardware draws) goes in, so every trial of a scenario flashes the same
+images (``tests/test_no_ground_truth.py``).
 """
 
 from __future__ import annotations
 
 import math
 
-from modules.config import FirmwareConfig, HardwareConfig, ModuleConfig
+from modules.config import FirmwareConfig, ModuleConfig
 from physics.scenario import Scenario
-from physics.variation import module_hardware
 
 SETTLE_BAND_DEG = 0.5
 
 
 def module_configs(scenario: Scenario, lockstep: bool = True) -> list[ModuleConfig]:
-    """One config per segment, hardware variation drawn from the scenario's seed."""
+    """One flash image per segment."""
     gen = scenario.generation
     t = scenario.task
     task = {"kind": t.kind,
@@ -34,9 +35,7 @@ def module_configs(scenario: Scenario, lockstep: bool = True) -> list[ModuleConf
                     "links": [[link.kind, link.module_id or None, link.alpha_deg]
                               for link in c.links]} for c in scenario.chains)
     configs = []
-    hardware = module_hardware(scenario)
     for module_id in scenario.module_ids:
-        hw = hardware[module_id]
         configs.append(ModuleConfig(
             FirmwareConfig(
                 robot=scenario.robot, module_id=module_id, generation=gen.name,
@@ -46,7 +45,5 @@ def module_configs(scenario: Scenario, lockstep: bool = True) -> list[ModuleConf
                 default_speed_rad_s=math.radians(scenario.task.max_speed_deg_s),
                 settle_band_rad=math.radians(SETTLE_BAND_DEG),
                 robot_module_ids=tuple(scenario.module_ids), lockstep=lockstep, task=task,
-                module_length_m=gen.length, chains=chains),
-            HardwareConfig(clock_offset_s=hw.clock_offset_s, clock_drift_ppm=hw.clock_drift_ppm),
-        ))
+                module_length_m=gen.length, chains=chains)))
     return configs

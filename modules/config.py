@@ -1,9 +1,11 @@
-"""What a module is flashed with, and what its emulated hardware is like.
+"""What a module is flashed with.
 
 The launcher writes one :class:`ModuleConfig` per module (JSON, in the run
-folder's ``flash/``), as a user would flash a board. Firmware sees only
-:class:`FirmwareConfig`; :class:`HardwareConfig` describes the emulated
-part (its clock's offset and drift) and is never shown to firmware.
+folder's ``flash/``), as a user would flash a board. It holds only what a
+real board would be flashed with: no true hardware parameter (the emulated
+oscillator's offset and drift reach the emulated hardware over the hardware
+plane, ``Sense``), no trial jitter and no frame error (the robot is told the
+declared frames).
 """
 
 from __future__ import annotations
@@ -37,15 +39,10 @@ class FirmwareConfig:
 
 
 @dataclass(frozen=True)
-class HardwareConfig:
-    clock_offset_s: float = 0.0
-    clock_drift_ppm: float = 0.0
-
-
-@dataclass(frozen=True)
 class ModuleConfig:
+    """A module's flash image."""
+
     firmware: FirmwareConfig
-    hardware: HardwareConfig
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2, sort_keys=True)
@@ -56,7 +53,7 @@ class ModuleConfig:
         fw = dict(raw["firmware"])
         fw["robot_module_ids"] = tuple(fw["robot_module_ids"])
         fw["chains"] = tuple(fw.get("chains", ()))
-        return cls(FirmwareConfig(**fw), HardwareConfig(**raw["hardware"]))
+        return cls(FirmwareConfig(**fw))
 
     def write(self, path: Path) -> None:
         path.write_text(self.to_json())

@@ -10,17 +10,16 @@ from __future__ import annotations
 from bus.catalogue import DRIVE
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
-from modules.config import HardwareConfig
 from modules.hardware import (Clock, FaceLink, IrHardware, Joint, LatchHardware, LatchReading,
                               SegmentHardware)
 
 
 class EmulatedClock(Clock):
-    """local = offset + (1 + drift) * sim time."""
+    """local = offset + rate * sim time; the oscillator's figures come in each ``Sense``."""
 
-    def __init__(self, config: HardwareConfig) -> None:
-        self.offset_s = config.clock_offset_s
-        self.rate = 1.0 + config.clock_drift_ppm * 1e-6
+    def __init__(self) -> None:
+        self.offset_s = 0.0
+        self.rate = 1.0
         self.sim_s = 0.0
 
     def now(self) -> float:
@@ -93,11 +92,10 @@ class EmulatedLink(FaceLink):
 
 
 class EmulatedSegment(SegmentHardware):
-    def __init__(self, node: Node, module_id: int, counts_per_rev: int,
-                 config: HardwareConfig) -> None:
+    def __init__(self, node: Node, module_id: int, counts_per_rev: int) -> None:
         self.node, self.module_id = node, module_id
         self.joint = EmulatedJoint(counts_per_rev)
-        self.clock = EmulatedClock(config)
+        self.clock = EmulatedClock()
         self.ir = EmulatedIr()
         self.latches = EmulatedLatches()
         self.link = EmulatedLink()
@@ -106,6 +104,7 @@ class EmulatedSegment(SegmentHardware):
     def load(self, sense: pb.Sense) -> None:
         """Latch this tick's wires."""
         self.tick = sense.tick
+        self.clock.offset_s, self.clock.rate = sense.clock_offset_s, sense.clock_rate
         self.clock.sim_s = sense.header.stamp_ns / 1e9
         self.joint.counts = sense.encoder_counts
         self.ir.returned = [(p.id, p.counts) for p in sense.photo]

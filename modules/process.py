@@ -12,7 +12,7 @@ from pathlib import Path
 from bus.catalogue import liveliness_key
 from bus.errors import PolybotError
 from bus.node import Node
-from deploy.child import add_zenoh_args, exit_on_signals, open_child_transport, watch_parent
+from bus.child import add_zenoh_args, exit_on_signals, open_child_transport, watch_parent
 from modules.config import ModuleConfig
 from modules.runtime import ModuleRuntime
 

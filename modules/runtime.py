@@ -29,7 +29,7 @@ class ModuleRuntime:
         fw = config.firmware
         self.node, self.config = node, config
         self.module_id = fw.module_id
-        self.hw = EmulatedSegment(node, fw.module_id, fw.encoder_counts_per_rev, config.hardware)
+        self.hw = EmulatedSegment(node, fw.module_id, fw.encoder_counts_per_rev)
         self.port = RobotBusPort(node, fw.lockstep, self.hw.clock.local_ns_at)
         self.firmware = SegmentFirmware(fw, self.hw, self.port)
         self.ir = IrDriver(fw.module_id, fw.generation, self.port)

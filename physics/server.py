@@ -183,11 +183,13 @@ class PhysicsServer:
         for module in sorted(self.live):
             q = self.data.qpos[self.index.joint_qpos[module]]
             motor = q + self.motor[module] - self.output_target[module]
-            sensed = motor + self.hardware[module].encoder_bias_rad
+            hw = self.hardware[module]
+            sensed = motor + hw.encoder_bias_rad
             self.node.publish(SENSE, pb.Sense(
                 tick=self.tick, encoder_counts=int(round(sensed * self.counts_per_rad)),
                 period_ns=self.period_ns, photo=self.photo.pop(module, ()),
-                latches=self.connectors.sense(module), ir_rx=self.ir_rx.pop(module, ())),
+                latches=self.connectors.sense(module), ir_rx=self.ir_rx.pop(module, ()),
+                clock_offset_s=hw.clock_offset_s, clock_rate=1.0 + hw.clock_drift_ppm * 1e-6),
                 module=module)
 
     def _apply_light(self) -> None:

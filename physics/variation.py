@@ -2,9 +2,9 @@
 
 One function per kind of part, each drawing from its own stream
 ``default_rng([seed, part id, tag])``, so adding a module or a kind of error
-never changes another part's draw. The physics server and the launcher (for
-the emulated clock inside each module process) draw from the same functions,
-so both sides agree on the hardware without sharing state.
+never changes another part's draw. Only the physics server draws them; the
+emulated oscillator's figures reach each module's emulated hardware in its
+``Sense`` (never its firmware or its flash image).
 """
 
 from __future__ import annotations

@@ -1,4 +1,8 @@
-"""What every child process of a run shares: Zenoh arguments, signals, parent watch."""
+"""What every child process of a run shares: Zenoh arguments, signals, parent watch.
+
+It lives in bus/ so that the processes of every part (modules, physics, the
+recorder) can use it without importing deploy/ from below.
+"""
 
 from __future__ import annotations
 
