@@ -86,16 +86,17 @@ def latch_figures() -> dict:
         if latch.step(dt, 0.0, False).state is LatchState.CLOSED_EMPTY:
             closed = t
     cap = CaptureModel()
-    edge = latch_near_edge(2000)
-    single, wiggled = edge["single_press"], edge["wiggled"]
+    edge = latch_near_edge(1000)
     inside = MatingError.ideal(lateral_m=2.95 * MM)
     outside = MatingError.ideal(lateral_m=3.05 * MM)
     return {
         "sma_open_s": round(opened, 2) if opened else None,
         "sma_close_after_current_off_s": round(closed, 2) if closed else None,
-        "seat_rate_near_edge_single_press": single,
-        "seat_rate_near_edge_5_wiggles": wiggled,
+        "latched_near_edge_one_press": edge["single"],
+        "latched_near_edge_5_wiggles_while_pressing": edge["wiggle_pressing"],
+        "latched_near_edge_5_wiggles_after_the_latches_close": edge["wiggle_after_close"],
         "near_edge_error": "2.6 mm lateral, 4 deg tilt",
+        "jam_probability_at_the_edge_assumed": edge["jam_prob_edge"],
         "captured_at_2.95mm": bool(cap.in_tolerance(inside)),
         "captured_at_3.05mm": bool(cap.in_tolerance(outside)),
     }

@@ -15,18 +15,36 @@ from pathlib import Path
 
 from bus.errors import PolybotError, RunError
 from deploy.progress import Progress
+from physics.trial import STREAMS, check_stream
 
 TRANSPORTS = ("local", "zenoh")
-PHASE_BOUNDS = {"long_range": "lateral <= 30 mm, roll <= 20°, pitch and yaw <= 40°, gap in the IR band",
-                "medium_range": "<= 3 mm, <= 8°",
-                "short_range": "pins capture <= 3 mm, <= 8°",
-                "latch": "seated and latched"}
 MODES = ("lockstep", "realtime")
 
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, status 2, like every bad input
         self.exit(2, f"{self.prog}: error: {message}; see `{self.prog} --help`\n")
+
+
+def out_dir(path: Path, flag: str = "--out") -> Path:
+    """Make ``path`` a folder polybot can write into, or raise the one-line error."""
+    if path.exists() and not path.is_dir():
+        raise PolybotError(f"{flag} {path}: is a file, not a folder; pass a folder to write into")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".polybot-write-test"
+        probe.touch()
+        probe.unlink()
+    except OSError as err:
+        raise PolybotError(f"{flag} {path}: cannot write there ({err.strerror or err}); "
+                           "pass a folder you can write, e.g. --out runs/mine") from None
+    return path
+
+
+def _num(value: float, digits: int = 1) -> str:
+    """A figure for a table: no "-0.0"."""
+    text = f"{value:.{digits}f}"
+    return text[1:] if text.startswith("-") and float(text) == 0 else text
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -64,6 +82,9 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", type=Path, default=None,
                     help="evaluation folder (default: runs/eval-<scenario>-<time>)")
     ev.add_argument("--record", action="store_true", help="keep each trial's log.mcap")
+    ev.add_argument("--stream", choices=STREAMS, default="evaluation",
+                    help="seed stream: evaluation (held out, what is reported) or tuning "
+                    "(for development and tests; physics/trial.py)")
 
     pap = sub.add_parser("paper", help="reproduce the paper's results as a table "
                          "(DIR/paper.md, paper.json); --readme splices it into the README")
@@ -77,6 +98,8 @@ def _parser() -> argparse.ArgumentParser:
     pap.add_argument("--out", type=Path, default=Path("runs/paper"))
     pap.add_argument("--readme", type=Path, default=None,
                      help="README to update between its <!-- paper:begin/end --> markers")
+    pap.add_argument("--stream", choices=STREAMS, default="evaluation",
+                     help="seed stream of the scenario trials (report from evaluation)")
 
     ren = sub.add_parser("render", help="PNG snapshots of a run's key moments and an animated "
                          "GIF, from its log.mcap (MuJoCo offscreen: MUJOCO_GL=egl or osmesa)")
@@ -96,7 +119,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.seed is not None and args.seed < 0:
         raise PolybotError(f"--seed {args.seed}: seeds are >= 0; pass a non-negative seed")
     scenario = load_scenario(args.scenario).with_seed(args.seed)
-    out = args.out or Path("runs") / f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = out_dir(args.out or Path("runs") / f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}")
     progress = Progress(enabled=not args.quiet)
     progress.say(f"polybot: {scenario.name} ({scenario.generation.name}, "
                  f"{len(scenario.module_ids)} modules) over {args.transport}, {args.mode}, "
@@ -123,21 +146,27 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _print_result(s: dict) -> None:
     print(f"{'module':>6}  {'commanded':>9}  {'reached':>8}  {'error':>6}")
     for j in s["joints"]:
-        print(f"{j['module_id']:>6}  {j['commanded_deg']:>8.2f}°  {j['final_deg']:>7.2f}°  "
-              f"{j['error_deg']:>5.2f}°")
+        print(f"{j['module_id']:>6}  {_num(j['commanded_deg'], 2):>8}°  "
+              f"{_num(j['final_deg'], 2):>7}°  {_num(j['error_deg'], 2):>5}°")
     if s.get("phases"):
         print(f"{'phase':<13} {'method':<19} {'start':>7} {'end':>7}  end error (ground truth)")
         for ph in s["phases"]:
             e = ph.get("end_error") or {}
-            err = (f"lateral {e['lateral_mm']:.1f} mm, gap {e['gap_mm']:.1f} mm, roll "
-                   f"{e['roll_deg']:.1f}°, pitch {e['pitch_deg']:.1f}°, yaw {e['yaw_deg']:.1f}°"
-                   if e else "-")
-            bound = PHASE_BOUNDS.get(ph["name"], "")
+            err = (f"lateral {_num(e['lateral_mm'])} mm, gap {_num(e['gap_mm'])} mm, roll "
+                   f"{_num(e['roll_deg'])}°, pitch {_num(e['pitch_deg'])}°, "
+                   f"yaw {_num(e['yaw_deg'])}°" if e else "-")
             if ph.get("released_mm") is not None:
-                err = f"released plate {ph['released_mm']:.1f} mm from where it was held"
+                err = f"released plate {_num(ph['released_mm'])} mm from where it was held"
+            elif e and ph["name"] in ("short_range", "latch"):
+                err += f"; pins {ph['pins']}" + (", latched" if ph["held"] else "")
             end = f"{ph['end_s']:.2f}" if ph.get("end_s") is not None else "-"
+            failed = f"  FAILED: {ph['failure']}" if ph.get("failure") else ""
             print(f"{ph['name']:<13} {ph['method']:<19} {ph['start_s']:>7.2f} {end:>7}  {err}"
-                  + (f"  (paper: {bound})" if bound else ""))
+                  + failed)
+    if s.get("checks"):
+        print("checks (ground truth; bounds in physics/bounds.py):")
+        for c in s["checks"]:
+            print(f"  {'ok  ' if c['ok'] else 'FAIL'} {c['name']:<13} {c['detail']}")
     verdict = "SUCCESS" if s["success"] else f"FAILED: {s['failure']}"
     print(f"{verdict} | sim {s['sim_time_s']:.2f} s in {s['wall_time_s']:.2f} s wall "
           f"({s['real_time_factor']:.1f}x real time), mission {s['mission']['state']}")
@@ -150,13 +179,15 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from physics.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)       # bad input stops here, before any trial
+    check_stream(args.stream)
     jobs = args.jobs if args.jobs is not None else os.cpu_count() or 1
     if args.trials < 1 or jobs < 1:
         raise PolybotError(f"--trials {args.trials} --jobs {jobs}: both must be at least 1; "
                            "pass e.g. --trials 20 --jobs 2")
-    out = args.out or Path("runs") / f"eval-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-    print(f"polybot eval: {scenario.name}, {args.trials} trials over {args.transport}, "
-          f"{jobs} at once, seed {scenario.seed}", file=sys.stderr)
+    out = out_dir(args.out or
+                  Path("runs") / f"eval-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}")
+    print(f"polybot eval: {scenario.name}, {args.trials} trials of the {args.stream} stream "
+          f"over {args.transport}, {jobs} at once, seed {scenario.seed}", file=sys.stderr)
     ok = [0]
 
     def on_result(summary: dict, done: int, total: int) -> None:
@@ -169,13 +200,18 @@ def _cmd_eval(args: argparse.Namespace) -> int:
               f"{ok[0]}/{done} succeeded ({100 * ok[0] / done:.1f} %, 95 % CI "
               f"{100 * lo:.0f}-{100 * hi:.0f} %)", file=sys.stderr, flush=True)
 
-    result = evaluate(args.scenario, args.trials, args.transport, jobs, out, args.record, on_result)
+    result = evaluate(args.scenario, args.trials, args.transport, jobs, out, args.record,
+                      on_result, args.stream)
     o = result["overall"]
     print(f"{'phase':<13} {'success':>9} {'95% CI':>13}  end error median / p90 (ground truth)")
     for name, ph in result["phases"].items():
         e = ph.get("end_error") or {}
-        err = (f"lateral {e['lateral_mm']['median']:.1f} / {e['lateral_mm']['p90']:.1f} mm, "
-               f"gap {e['gap_mm']['median']:.1f} / {e['gap_mm']['p90']:.1f} mm" if e else "-")
+        err = (f"lateral {_num(e['lateral_mm']['median'])} / {_num(e['lateral_mm']['p90'])} mm, "
+               f"gap {_num(e['gap_mm']['median'])} / {_num(e['gap_mm']['p90'])} mm"
+               if e and name != "release" else "-")
+        if name == "release" and ph.get("released_mm"):
+            r = ph["released_mm"]
+            err = f"released plate {_num(r['median'])} / {_num(r['p10'])} mm away (median / p10)"
         rate = f"{ph['successes']}/{ph['trials']}"
         print(f"{name:<13} {rate:>9} {100 * ph['ci95'][0]:>5.0f}-{100 * ph['ci95'][1]:>3.0f} %  {err}")
     print(f"overall: {o['successes']}/{o['trials']} succeeded ({100 * (o['rate'] or 0):.1f} %, "
@@ -183,6 +219,9 @@ def _cmd_eval(args: argparse.Namespace) -> int:
           f"{result['trials_per_minute']:.1f} trials a minute")
     for reason, n in result["failures"]["by_reason"].items():
         print(f"  {n} x {reason}")
+    if result["failures"]["by_check"]:
+        print("failed trials by the first check they failed: " + ", ".join(
+            f"{n} {name}" for name, n in result["failures"]["by_check"].items()))
     print(f"eval folder: {out}  (eval.json, end_error.png, failures.png, trials/)")
     return 0
 
@@ -194,6 +233,7 @@ def _cmd_paper(args: argparse.Namespace) -> int:
 
     from deploy.paper import check_readme
 
+    check_stream(args.stream)
     trials, seeds = (1, 4) if args.quick else (args.trials, args.seeds)
     sizes = (4, 8, 16) if args.quick else (4, 8, 12, 16, 24, 32, 48)
     jobs = args.jobs if args.jobs is not None else os.cpu_count() or 1
@@ -201,9 +241,12 @@ def _cmd_paper(args: argparse.Namespace) -> int:
         raise PolybotError("--trials, --seeds and --jobs must be at least 1")
     if args.readme is not None:
         check_readme(args.readme)                 # before the long run, not after it
+    out_dir(args.out)
     command = "polybot paper" + (" --quick" if args.quick else
                                  f" --trials {trials} --seeds {seeds}")
-    result = reproduce(trials, sizes, seeds, jobs, args.out,
+    if args.stream != "evaluation":
+        command += f" --stream {args.stream}"
+    result = reproduce(trials, sizes, seeds, jobs, args.out, args.stream,
                        say=lambda text: print(text, file=sys.stderr, flush=True))
     path = write_table(result, args.out, command, args.readme)
     for what, paper, ours, _ in table_rows(result, command):
@@ -222,8 +265,12 @@ def _cmd_render(args: argparse.Namespace) -> int:
         raise PolybotError(f"--size {args.size}: write WIDTHxHEIGHT, e.g. --size 640x480") from None
     if width < 16 or height < 16 or args.frames < 1:
         raise PolybotError("--size and --frames must be positive (at least 16x16, 1 frame)")
+    if not args.run_dir.is_dir():
+        raise PolybotError(f"{args.run_dir}: no such run folder; pass a folder written by "
+                           "`polybot run`")
+    out = out_dir(args.out or args.run_dir / "render")
     run = read_run(args.run_dir)
-    paths = render_run(run, args.out, width, height, args.frames)
+    paths = render_run(run, out, width, height, args.frames)
     if run.summary.get("phases"):
         paths.append(plot_run(run))
     for path in paths:
@@ -251,7 +298,8 @@ def _cmd_ir_curve(args: argparse.Namespace) -> int:
 
     if args.samples < 1:
         raise PolybotError(f"--samples {args.samples}: need at least one plate; pass --samples 50")
-    for path in write_ir_curves(args.generation, args.out, samples=args.samples, seed=args.seed):
+    for path in write_ir_curves(args.generation, out_dir(args.out), samples=args.samples,
+                                seed=args.seed):
         print(path)
     return 0
 

@@ -12,8 +12,13 @@ the command that makes it, and :func:`write_table` puts the rows into
   centering (sampled plates, noise, the A/D);
 * G3: computed offset's error against the gap (usable band), centering's
   end distance (from the G3 scenario's trials);
-* pins pressed near the tolerance edge with and without wiggling;
-* full-task success of every shipped scenario (``polybot eval``).
+* pins pressed near the tolerance edge: one press, wiggling while pressing,
+  and the paper's order (wiggling after the latches are allowed to close),
+  all from the connector model's own jam assumption;
+* full-task success of every shipped scenario (``polybot eval``, on the
+  held-out ``evaluation`` seed stream, judged by ``deploy/judge.py``).
+
+Every "the paper" cell is a verbatim quote from ``deploy/paper_quotes.py``.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from coordinator import medium_range as mr
+from deploy.paper_quotes import BEYOND, QUOTES
 from physics import optics as o
 
 MM, DEG = 1e-3, math.pi / 180
@@ -201,17 +207,51 @@ def g3_offset_by_gap(gaps_mm: tuple[float, ...], seeds: range) -> list[dict[str,
 
 
 # --------------------------------------------------------------- the pins
-def latch_near_edge(presses: int, wiggles: int = 5) -> dict[str, Any]:
-    """Seat rate of pins pressed at 2.6 mm and 4 degrees, one press against wiggling."""
-    from physics.latch import CaptureModel, MatingError
+EDGE_LATERAL_MM, EDGE_TILT_DEG = 2.6, 4.0     # near the capture region's 3 mm / 8° edge
 
-    cap = CaptureModel()
-    edge = MatingError.ideal(lateral_m=2.6 * MM, tilt_rad=4 * DEG)
-    single = sum(cap.press(edge, 10.0, np.random.default_rng(s)).seated for s in range(presses))
-    wiggled = sum(cap.press(edge, 10.0, np.random.default_rng(s), wiggles=wiggles).seated
-                  for s in range(presses))
-    return {"presses": presses, "wiggles": wiggles, "single_press": round(single / presses, 3),
-            "wiggled": round(wiggled / presses, 3)}
+
+def latch_near_edge(presses: int, wiggles: int = 5) -> dict[str, Any]:
+    """Latched rate of G2 pins pressed near the capture edge, in three orders.
+
+    Each trial is one :class:`physics.latch.Connector` (pins and both SMA
+    latches) pressed at 2.6 mm and 4°: ``single`` presses once with the
+    latches open, then lets them close; ``wiggle_pressing`` wiggles while
+    pressing, then closes; ``wiggle_after_close`` (the paper's order, III-D)
+    presses, lets the latches close, then wiggles. Pins that come free slide
+    home to the seated pose (what the bores do in the physics). The figures
+    measure the model's own jam assumption (``CaptureParams.jam_prob_edge``:
+    a single press at the edge jams with probability 0.7, each wiggle is a new
+    chance), not anything the paper measured.
+    """
+    from physics.latch import CaptureParams, Connector, MatingError, PinState
+
+    dt = 0.02
+    edge = MatingError.ideal(lateral_m=EDGE_LATERAL_MM * MM, tilt_rad=EDGE_TILT_DEG * DEG)
+    home = MatingError.ideal()
+
+    def trial(seed: int, order: str) -> bool:
+        c = Connector("G2", rng=np.random.default_rng([seed, 0x91E5]))
+
+        def tick(current: float, wiggle: bool = False) -> bool:
+            error = home if c.pins.free or c.held else edge
+            return c.step(dt, error, 10.0, current_a=current, wiggle=wiggle).held
+
+        for _ in range(int(11 / dt)):             # open both latches (about 10 s), pressing
+            tick(0.25)
+        if order == "wiggle_pressing":
+            for _ in range(wiggles):
+                tick(0.25, wiggle=True)
+        for _ in range(int(8 / dt)):              # current off: the springs close the legs
+            tick(0.0)
+        if order == "wiggle_after_close":
+            for _ in range(wiggles):
+                tick(0.0, wiggle=True)
+        return any(tick(0.0) for _ in range(5)) and c.pins.state is PinState.SEATED
+
+    orders = ("single", "wiggle_pressing", "wiggle_after_close")
+    rates = {o_: round(sum(trial(s, o_) for s in range(presses)) / presses, 3) for o_ in orders}
+    return {"presses": presses, "wiggles": wiggles, "jam_prob_edge": CaptureParams().jam_prob_edge,
+            **rates}
 
 
 # ---------------------------------------------------------------- the table
@@ -220,13 +260,14 @@ SHIPPED = ("g2_grow_arm", "g2_long_range_24", "g3_dock_7_1", "g3_dock_3d", "loop
 
 
 def reproduce(trials: int, sizes: tuple[int, ...], seeds: int, jobs: int, out_dir: Path,
-              say: Callable[[str], None] = print) -> dict[str, Any]:
-    """Every row (module doc); ``trials`` per shipped scenario, ``seeds`` plate samples."""
+              stream: str = "evaluation", say: Callable[[str], None] = print) -> dict[str, Any]:
+    """Every row (module doc); ``trials`` per shipped scenario of ``stream`` (report from
+    the held-out ``evaluation`` stream), ``seeds`` plate samples."""
     from deploy.evaluation import evaluate
 
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
-    result: dict[str, Any] = {"trials_per_scenario": trials, "seeds": seeds}
+    result: dict[str, Any] = {"trials_per_scenario": trials, "seeds": seeds, "stream": stream}
     say("long-range end error against the number of modules ...")
     growth = {}
     for planar in (True, False):
@@ -241,8 +282,9 @@ def reproduce(trials: int, sizes: tuple[int, ...], seeds: int, jobs: int, out_di
     result["latch_near_edge"] = latch_near_edge(max(200, seeds * 50))
     scenarios = {}
     for name in SHIPPED:
-        say(f"{name}: {trials} trials ...")
-        ev = evaluate(str(SCENARIO_DIR / f"{name}.toml"), trials, "local", jobs, out_dir / name)
+        say(f"{name}: {trials} trials of the {stream} stream ...")
+        ev = evaluate(str(SCENARIO_DIR / f"{name}.toml"), trials, "local", jobs, out_dir / name,
+                      stream=stream)
         scenarios[name] = {"overall": ev["overall"], "phases": {
             k: {"successes": v["successes"], "trials": v["trials"],
                 "end_error": v.get("end_error", {})} for k, v in ev["phases"].items()},
@@ -257,6 +299,15 @@ def _pct(rate: float | None) -> str:
     return "-" if rate is None else f"{100 * rate:.0f} %"
 
 
+# What each shipped scenario's row says of the paper.
+SCENARIO_PAPER = {"g2_grow_arm": QUOTES["g2_grow"].cell(),
+                  "g2_long_range_24": QUOTES["g2_24"].cell(),
+                  "g3_dock_7_1": (f"{QUOTES['g3_seven'].cell()}; {QUOTES['g3_not_latched'].cell()}"
+                                  f": latching is {BEYOND['g3_latching']}"),
+                  "g3_dock_3d": BEYOND["scenario"] + " (G3 in 3-D, onto a misplaced frame)",
+                  "loop_close": BEYOND["scenario"] + " (a snake closing into a loop)"}
+
+
 def table_rows(r: dict[str, Any], command: str) -> list[tuple[str, str, str, str]]:
     """(what, the paper, ours, command) rows of the README's paper table."""
     rows = []
@@ -268,12 +319,12 @@ def table_rows(r: dict[str, Any], command: str) -> list[tuple[str, str, str, str
                    "**steeper than the paper's linear** (independent joint errors add up as "
                    "a random walk, n^1.5 in theory)" if b > 1.2 else "**flatter than linear**")
         rows.append((f"long-range end error against modules, {label} (median mm)",
-                     "grows about linearly with the number of modules (III-A, first order)",
+                     QUOTES["error_growth"].cell(),
                      f"{pts}; fit {g['fit']['a_mm']:.2f} mm x n^{b:.2f}: {verdict}", command))
     co, ce = r["g2_medium"]["computed_offset"], r["g2_medium"]["centering"]
     same = co["usable"] < 0.5 <= ce["within_3mm_8deg"]
     rows.append(("G2 medium range, default part variation",
-                 "computed offset failed; centering worked (III-D)",
+                 f"{QUOTES['g2_computed_offset'].cell()}; {QUOTES['g2_centering'].cell()}",
                  f"computed offset usable (within 5 mm, 15°) {_pct(co['usable'])}; centering "
                  f"within 3 mm / 8° {_pct(ce['within_3mm_8deg'])}: "
                  + ("as the paper" if same else "**unlike the paper**"), command))
@@ -283,29 +334,35 @@ def table_rows(r: dict[str, Any], command: str) -> list[tuple[str, str, str, str
     g3 = r["scenarios"].get("g3_dock_7_1", {}).get("phases", {}).get("medium_range", {})
     cen = g3.get("end_error", {}).get("translation_mm", {})
     rows.append(("G3 computed offset by gap (usable share, gap mm)",
-                 "usable from 50 down to about 10 mm (IV-B)",
+                 f"{QUOTES['g3_band'].cell()}; {QUOTES['g3_offset_10mm'].cell()}",
                  (f"{per_gap}; usable (>= 50 %) at {', '.join(f'{g:g}' for g in usable)} mm"
                   + ("" if max(usable) >= 50 else
-                     f": **not above {max(usable):g} mm, where the paper says 50**")
+                     f": **not above {max(usable):g} mm, where the paper's band reaches 50**")
                   if usable else f"{per_gap}: **usable nowhere**"), command))
     rows.append(("G3 centering, end distance from docked (g3_dock_7_1 trials)",
-                 "to about 1 mm (IV-D)",
+                 QUOTES["g3_centering"].cell(),
                  f"median {cen.get('median', float('nan')):.1f} mm, 90 % within "
                  f"{cen.get('p90', float('nan')):.1f} mm" if cen else "-", command))
     le = r["latch_near_edge"]
-    rows.append(("pins pressed at 2.6 mm / 4° (near the 3 mm / 8° edge)",
-                 "wiggling greatly increased the chance of a secure dock (III-C)",
-                 f"seated {_pct(le['single_press'])} with one press, {_pct(le['wiggled'])} with "
-                 f"{le['wiggles']} wiggles", command))
+    rows.append((f"G2 pins pressed at {EDGE_LATERAL_MM:g} mm / {EDGE_TILT_DEG:g}° (near the "
+                 f"3 mm / 8° edge), latched; the model's assumption (a press there jams with "
+                 f"p = {le['jam_prob_edge']:g}), not a measurement",
+                 QUOTES["wiggle"].cell(),
+                 f"one press {_pct(le['single'])}; {le['wiggles']} wiggles while pressing "
+                 f"{_pct(le['wiggle_pressing'])}; {le['wiggles']} wiggles after the latches "
+                 f"close (the paper's order) {_pct(le['wiggle_after_close'])}", command))
+    stream = r["stream"]
     for name, s in r["scenarios"].items():
         o_ = s["overall"]
         where = ", ".join(f"{n} {k.replace('_', ' ')}" for k, n in
-                          s["failures"]["by_phase"].items())
-        rows.append((f"full task, `{name}` ({o_['trials']} trials)", "-",
+                          s["failures"]["by_check"].items())
+        rows.append((f"full task, `{name}` ({o_['trials']} held-out trials, strict judge)",
+                     SCENARIO_PAPER.get(name, "-"),
                      f"{o_['successes']}/{o_['trials']} = {_pct(o_['rate'])} "
                      f"(95 % CI {100 * o_['ci95'][0]:.0f}-{100 * o_['ci95'][1]:.0f} %)"
-                     + (f"; failed in: {where}" if where else ""),
-                     f"polybot eval scenarios/{name}.toml --trials {o_['trials']}"))
+                     + (f"; failed the check: {where}" if where else ""),
+                     f"polybot eval scenarios/{name}.toml --trials {o_['trials']} "
+                     f"--stream {stream}"))
     return rows
 
 

@@ -145,7 +145,7 @@ BAD = [
     ("same-base", "base_position_mm = [300, 0, 0]", "base_position_mm = [0, 0, 0]",
      "chain[1].base_position_mm", "overlap"),
     ("duplicate-module-ids", 'links = ["segment"]\n', 'links = ["segment"]\nmodule_ids = [2]\n',
-     "chain[].module_ids", "module id 2"),
+     "chain[1].module_ids", "module id 2"),
     ("alpha-90-on-planar", "alpha_deg = [0, 180]", "alpha_deg = [0, 90]", "chain[0].alpha_deg",
      "planar"),
     ("alpha-not-a-mating-angle", "alpha_deg = [0, 180]", "alpha_deg = [0, 45]",
