@@ -103,7 +103,9 @@ IK_TOLERANCE_MM = 0.1    # solve_ik's default convergence, in the failure's figu
 SETTLED_RAD, SETTLE_S = math.radians(0.05), 0.5   # no joint moved more than this for this long
 SMALL_SPEED_RAD_S = math.radians(10.0)
 PRESS_M = {"G2": 0.004, "G3": 0.012}   # past contact: G2 only to seat, G3 to snap its latch
-PRESS_SEARCH_M = {"G2": 0.012, "G3": 0.0}   # further, while the face still moves freely
+# Further, while the face still moves freely: G2 cannot see the gap. Tuned on tuning
+# trials 28 and 75 of g2_grow_arm (medium range stopped 31 mm away, the model said 26).
+PRESS_SEARCH_M = {"G2": 0.012, "G3": 0.0}
 WIGGLE_M = {"G2": 0.0012, "G3": 0.0008}
 WIGGLE_RAD = math.radians(1.5)
 FORWARD_STEP_M = 0.003
