@@ -159,7 +159,7 @@ def main() -> int:
                         name=f"module {m}") for m in (7, 8))
     arrived = threading.Event()
     node.subscribe(JOINT_COMMAND, lambda m, k: arrived.set(),
-                   JOINT_COMMAND.key(ROBOT, module=TIP))
+                   JOINT_COMMAND.keyexpr(ROBOT, module=TIP))
     latencies: list[float] = []
     _, t_pose, m_pose = approach(_Silent())
     try:

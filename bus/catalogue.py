@@ -8,6 +8,11 @@ Keys are namespaced by robot name and plane::
     polybot/<robot>/truth/...   ground truth (physics server -> evaluation only)
     polybot/<robot>/live/...    liveliness tokens
 
+Every robot-bus key names its sender, as a CAN identifier does
+(``bus/joint_cmd/<src>/<target>``, ``bus/mission/<src>``), so that access
+control can let each identity publish only its own keys, and receivers drop
+a message whose header claims another sender than its key.
+
 Every robot-bus topic carries a :class:`CanLayout`: how its fields would pack
 into one classic CAN frame (29-bit identifier, 8 data bytes). The CAN backend
 packs by these layouts; tests check that each fits.
@@ -91,14 +96,35 @@ class Topic:
     message: type[Message]
     validate: Validator | None = None
     can: CanLayout | None = None
+    # The placeholder that names the sender: on the robot bus ``{src}`` (the
+    # CAN identifier's source), on the hardware plane the module a drive
+    # comes from. Access control lets an identity publish only its own keys.
+    sender: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.sender is None and "{src}" in self.path:
+            object.__setattr__(self, "sender", "src")
 
     def key(self, robot: str, **ids: int | str) -> str:
-        """The concrete key, e.g. ``polybot/grow/bus/joint_state/3``."""
+        """The concrete key, e.g. ``polybot/grow/bus/joint_cmd/1/3`` (from 1 to 3)."""
         return f"{ROOT}/{robot}/{self.plane.value}/{self.path.format(**ids)}"
 
-    def keyexpr(self, robot: str = "*") -> str:
-        """A key expression matching this topic for every module of ``robot``."""
-        return f"{ROOT}/{robot}/{self.plane.value}/{re.sub(r'{[a-z_]+}', '*', self.path)}"
+    def keyexpr(self, robot: str = "*", **ids: int | str) -> str:
+        """A key expression for this topic: the ``ids`` given, every value of the others."""
+        path = re.sub(r"{([a-z_]+)}", lambda m: str(ids.get(m.group(1), "*")), self.path)
+        return f"{ROOT}/{robot}/{self.plane.value}/{path}"
+
+    def fields(self, key: str) -> dict[str, str]:
+        """The placeholder values of a concrete key of this topic (``{}`` if it is not one)."""
+        pattern = "/".join(f"(?P<{c[1:-1]}>[^/]+)" if c.startswith("{") else re.escape(c)
+                           for c in self.path.split("/"))
+        m = re.fullmatch(rf"{ROOT}/[^/]+/{self.plane.value}/{pattern}", key)
+        return m.groupdict() if m else {}
+
+    def sender_of(self, key: str) -> int | None:
+        """The sender a concrete key names, or None (a topic without one, a bad key)."""
+        value = self.fields(key).get(self.sender or "")
+        return int(value) if value is not None and value.isdigit() else None
 
     @property
     def schema_name(self) -> str:
@@ -153,7 +179,7 @@ def _truth_finite(msg: Message) -> str | None:
 
 # --------------------------------------------------------------- catalogue
 JOINT_STATE = Topic(
-    "joint_state", Plane.BUS, "joint_state/{module}", pb.JointState,
+    "joint_state", Plane.BUS, "joint_state/{src}", pb.JointState,
     _finite("angle_rad", "velocity_rad_s", "target_rad"),
     CanLayout(0x10, ("src",), (
         CanField("angle_rad", 16, 1e-4, True),       # +-3.27 rad at 0.1 mrad
@@ -164,7 +190,7 @@ JOINT_STATE = Topic(
     )),
 )
 JOINT_COMMAND = Topic(
-    "joint_cmd", Plane.BUS, "joint_cmd/{module}", pb.JointCommand,
+    "joint_cmd", Plane.BUS, "joint_cmd/{src}/{module}", pb.JointCommand,
     _all(_finite("angle_rad", "max_speed_rad_s"), _angle_within_turn),
     CanLayout(0x20, ("src", "target_module"), (
         CanField("epoch", 16),
@@ -174,7 +200,7 @@ JOINT_COMMAND = Topic(
     )),
 )
 MISSION = Topic(
-    "mission", Plane.BUS, "mission", pb.MissionStatus, _finite("value", "limit"),
+    "mission", Plane.BUS, "mission/{src}", pb.MissionStatus, _finite("value", "limit"),
     CanLayout(0x08, ("src",), (
         CanField("epoch", 12),
         CanField("state", 2),
@@ -186,7 +212,7 @@ MISSION = Topic(
     )),
 )
 PHASE = Topic(
-    "phase", Plane.BUS, "phase", pb.PhaseReport, _finite("value", "limit"),
+    "phase", Plane.BUS, "phase/{src}", pb.PhaseReport, _finite("value", "limit"),
     CanLayout(0x0A, ("src",), (
         CanField("epoch", 8),
         CanField("phase", 3),
@@ -200,7 +226,7 @@ PHASE = Topic(
     )),
 )
 ELECTION = Topic(
-    "election", Plane.BUS, "election", pb.Election, None,
+    "election", Plane.BUS, "election/{src}", pb.Election, None,
     CanLayout(0x02, ("src",), (     # the highest priority after none
         CanField("epoch", 16),
         CanField("leader", 8),
@@ -209,7 +235,7 @@ ELECTION = Topic(
     )),
 )
 SLOT_ASSIGN = Topic(
-    "slot_assign", Plane.BUS, "slot_assign/{module}", pb.SlotAssign, None,
+    "slot_assign", Plane.BUS, "slot_assign/{src}/{module}", pb.SlotAssign, None,
     CanLayout(0x30, ("src", "target_module"), (
         CanField("epoch", 16),
         CanField("face", 8),
@@ -220,7 +246,7 @@ SLOT_ASSIGN = Topic(
     )),
 )
 SLOT_SYNC = Topic(
-    "slot_sync", Plane.BUS, "slot_sync", pb.SlotSync, None,
+    "slot_sync", Plane.BUS, "slot_sync/{src}", pb.SlotSync, None,
     CanLayout(0x04, ("src",), (     # high priority: a low code wins CAN arbitration
         CanField("epoch", 16),
         CanField("phase_us", 32),
@@ -228,7 +254,7 @@ SLOT_SYNC = Topic(
     )),
 )
 IR_SAMPLES = Topic(
-    "ir", Plane.BUS, "ir/{module}", pb.IrSampleSet, None,
+    "ir", Plane.BUS, "ir/{src}", pb.IrSampleSet, None,
     CanLayout(0x40, ("src",), (
         CanField("frame", 3),       # index of this frame in the message
         CanField("face", 1),
@@ -239,7 +265,7 @@ IR_SAMPLES = Topic(
     ), repeated=CanField("values", 12), per_frame=4),   # 16 values: 4 frames
 )
 LATCH_COMMAND = Topic(
-    "latch_cmd", Plane.BUS, "latch_cmd/{module}", pb.LatchCommand, None,
+    "latch_cmd", Plane.BUS, "latch_cmd/{src}/{module}", pb.LatchCommand, None,
     CanLayout(0x28, ("src", "target_module"), (
         CanField("epoch", 16),
         CanField("face", 8),
@@ -248,7 +274,7 @@ LATCH_COMMAND = Topic(
     )),
 )
 LATCH_REPORT = Topic(
-    "latch", Plane.BUS, "latch/{module}", pb.LatchReport, _finite("temperature_c"),
+    "latch", Plane.BUS, "latch/{src}", pb.LatchReport, _finite("temperature_c"),
     CanLayout(0x18, ("src",), (
         CanField("face", 8),
         CanField("state", 8),
@@ -258,7 +284,7 @@ LATCH_REPORT = Topic(
     )),
 )
 FACE_CONTACT = Topic(
-    "contact", Plane.BUS, "contact/{module}", pb.FaceContact, None,
+    "contact", Plane.BUS, "contact/{src}", pb.FaceContact, None,
     CanLayout(0x50, ("src",), (
         CanField("face", 8),
         CanField("peer_module", 8),
@@ -268,7 +294,7 @@ FACE_CONTACT = Topic(
     )),
 )
 TOPOLOGY = Topic(
-    "topology", Plane.BUS, "topology", pb.TopologyChange, None,
+    "topology", Plane.BUS, "topology/{src}", pb.TopologyChange, None,
     CanLayout(0x0C, ("src",), (
         CanField("epoch", 16),
         CanField("module_a", 8),
@@ -283,7 +309,7 @@ TOPOLOGY = Topic(
 SENSE = Topic("sense", Plane.HW, "{module}/sense", pb.Sense)
 DRIVE = Topic(
     "drive", Plane.HW, "{module}/drive", pb.Drive,
-    _all(_finite("setpoint_rad", "torque_limit_nm"), _torque_non_negative),
+    _all(_finite("setpoint_rad", "torque_limit_nm"), _torque_non_negative), sender="module",
 )
 SIM_STATUS = Topic("sim_status", Plane.SIM, "status", pb.SimStatus)
 SIM_CONTROL = Topic("sim_control", Plane.SIM, "control", pb.SimControl)
@@ -314,11 +340,12 @@ def topic_of_key(key: str) -> Topic | None:
 
 
 def module_of_key(key: str) -> int | None:
-    """The module id inside a per-module key, or None."""
-    for chunk in key.split("/")[3:]:
-        if chunk.isdigit():
-            return int(chunk)
-    return None
+    """The module a per-module key is about (a command's target, else its sender), or None."""
+    topic = topic_of_key(key)
+    if topic is None:
+        return None
+    value = topic.fields(key).get("module", topic.fields(key).get("src"))
+    return int(value) if value is not None and value.isdigit() else None
 
 
 def decode(topic: Topic, payload: bytes) -> Message:

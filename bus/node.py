@@ -48,7 +48,7 @@ class Node:
     # -- sending ------------------------------------------------------------
     def publish(self, topic: Topic, msg: Message, **ids: int | str) -> None:
         """Fill ``msg.header`` (schema, stamp, source, sequence) and send it."""
-        key = topic.key(self.robot, **ids)
+        key = topic.key(self.robot, **{"src": self.src, **ids})
         seq = self._seq.get(key, 0)
         self._seq[key] = seq + 1
         header = msg.header
@@ -76,6 +76,11 @@ class Node:
                 msg = decode(topic, payload)
             except MalformedMessage as err:
                 self.drop(err.topic, err.reason, key)
+                return
+            sender = topic.sender_of(key)
+            if sender is not None and sender != msg.header.src:
+                self.drop(topic.name, f"forged sender: the header says {msg.header.src}, "
+                          f"the key {sender}", key)
                 return
             self._dispatch(handler, msg, key)
 

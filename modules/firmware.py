@@ -10,12 +10,14 @@ oscillate), and report the joint state every few ticks.
 from __future__ import annotations
 
 import math
+from collections import Counter
 
 from google.protobuf.message import Message
 
 from bus.catalogue import FLOAT32_SLACK, JOINT_COMMAND, JOINT_STATE, Topic
 from bus.proto import polybot_pb2 as pb
 from modules.config import FirmwareConfig
+from modules.fencing import fence_problem
 from modules.hardware import SegmentHardware
 from modules.robot_bus import RobotBusPort
 
@@ -26,6 +28,8 @@ class SegmentFirmware:
         self.config, self.hw, self.port = config, hw, port
         self.counts_per_rad = hw.joint.counts_per_rev / (2 * math.pi)
         self.epoch = 0                      # newest coordinator term seen
+        self.leader: int | None = None      # its coordinator (set by the module's runtime)
+        self.accepted: Counter[int] = Counter()   # joint commands acted on, by sender
         self.target: float | None = None    # commanded angle, None until the first tick
         self.speed = config.default_speed_rad_s
         self.trajectory = 0.0               # the speed-limited servo setpoint
@@ -42,9 +46,10 @@ class SegmentFirmware:
         if topic is not JOINT_COMMAND or msg.target_module != self.config.module_id:
             return
         limit = self.config.joint_limit_rad
-        if msg.epoch < self.epoch:
+        problem = fence_problem(msg, self.epoch, self.leader)
+        if problem:
             self.rejected = True
-            self.port.refuse(topic, f"stale epoch {msg.epoch} < {self.epoch}")
+            self.port.refuse(topic, problem)
             return
         if abs(msg.angle_rad) > limit + FLOAT32_SLACK:
             self.rejected = True
@@ -52,6 +57,7 @@ class SegmentFirmware:
                              f"(limit {math.degrees(limit):.1f})")
             return
         self.epoch = msg.epoch
+        self.accepted[msg.header.src] += 1
         self.target = max(-limit, min(limit, msg.angle_rad))
         self.speed = msg.max_speed_rad_s or self.config.default_speed_rad_s
         self.rejected = False

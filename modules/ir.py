@@ -24,6 +24,7 @@ from google.protobuf.message import Message
 
 from bus.catalogue import IR_SAMPLES, SLOT_ASSIGN, SLOT_SYNC, Topic
 from bus.proto import polybot_pb2 as pb
+from modules.fencing import fence_problem
 from modules.hardware import IrHardware
 from modules.robot_bus import RobotBusPort
 
@@ -57,6 +58,7 @@ class IrDriver:
         self.slot_ns = 0
         self.phase0_ns = 0          # local time at which cycle 0 began
         self.epoch = 0
+        self.leader: int | None = None
         self.synced = False
         self._next_id = 1
         self._pending: dict[int, tuple[_Exchange, str, int, int]] = {}
@@ -76,8 +78,9 @@ class IrDriver:
 
     def handle(self, topic: Topic, msg: Message, rx_local_ns: int) -> None:
         if topic is SLOT_ASSIGN:
-            if msg.epoch < self.epoch:
-                self.port.refuse(topic, f"stale epoch {msg.epoch} < {self.epoch}")
+            problem = fence_problem(msg, self.epoch, self.leader)
+            if problem:
+                self.port.refuse(topic, problem)
                 return
             if msg.n_slots == 0 or msg.slot_us == 0 or msg.slot >= msg.n_slots or msg.face > 1:
                 self.port.refuse(topic, f"inconsistent slot {msg.slot}/{msg.n_slots} of "
@@ -90,8 +93,9 @@ class IrDriver:
             self.owners = {s: o for s, o in self.owners.items() if o != (msg.target_module, msg.face)}
             self.owners[msg.slot] = (msg.target_module, msg.face)
         elif topic is SLOT_SYNC and self.cycle_ns:
-            if msg.epoch < self.epoch:
-                self.port.refuse(topic, f"stale epoch {msg.epoch} < {self.epoch}")
+            problem = fence_problem(msg, self.epoch, self.leader)
+            if problem:
+                self.port.refuse(topic, problem)
                 return
             # At the frame's time on the bus the coordinator's cycle was at phase_us.
             self.phase0_ns = rx_local_ns - msg.phase_us * 1000

@@ -12,6 +12,7 @@ from google.protobuf.message import Message
 
 from bus.catalogue import LATCH_COMMAND, LATCH_REPORT, Topic
 from bus.proto import polybot_pb2 as pb
+from modules.fencing import fence_problem
 from modules.hardware import LatchHardware, LatchReading
 from modules.robot_bus import RobotBusPort
 
@@ -38,14 +39,16 @@ class LatchDriver:
         self.module_id, self.port = module_id, port
         self.opening = {0: False, 1: False}
         self.epoch = 0
+        self.leader: int | None = None
         self._reported: dict[int, int] = {}
         self._last_report = -1e9
 
     def handle(self, topic: Topic, msg: Message) -> None:
         if topic is not LATCH_COMMAND or msg.target_module != self.module_id:
             return
-        if msg.epoch < self.epoch:
-            self.port.refuse(topic, f"stale epoch {msg.epoch} < {self.epoch}")
+        problem = fence_problem(msg, self.epoch, self.leader)
+        if problem:
+            self.port.refuse(topic, problem)
             return
         if msg.face > 1 or msg.action not in (pb.LATCH_ACTION_OPEN, pb.LATCH_ACTION_CLOSE):
             self.port.refuse(topic, f"bad latch command: face {msg.face}, action {msg.action}")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import os
 import sys
@@ -49,9 +50,12 @@ def main(argv: list[str] | None = None) -> int:
             pass
     finally:
         node.close()
+    accepted = dict(runtime.firmware.accepted) if runtime else {}
     logging.getLogger("polybot.module").info(
-        "module %d (pid %d) done after %d ticks", config.firmware.module_id, os.getpid(),
-        runtime.ticks if runtime else 0)
+        "module %d (pid %d) done after %d ticks; joint commands accepted by sender: %s; "
+        "dropped: %s", config.firmware.module_id, os.getpid(), runtime.ticks if runtime else 0,
+        json.dumps({str(k): v for k, v in sorted(accepted.items())}),
+        json.dumps({f"{t} {kind}": n for (t, kind), n in sorted(node.dropped.items())}))
     return 0
 
 

@@ -44,10 +44,10 @@ class ModuleRuntime:
         self._take_role(self.elector.term)
         self.finished = False
         self.ticks = 0
-        self.port.listen(JOINT_COMMAND, JOINT_COMMAND.key(fw.robot, module=fw.module_id))
+        self.port.listen(JOINT_COMMAND, JOINT_COMMAND.keyexpr(fw.robot, module=fw.module_id))
         self.port.listen(SLOT_ASSIGN)   # every face's slot: who emits when
         self.port.listen(SLOT_SYNC)
-        self.port.listen(LATCH_COMMAND, LATCH_COMMAND.key(fw.robot, module=fw.module_id))
+        self.port.listen(LATCH_COMMAND, LATCH_COMMAND.keyexpr(fw.robot, module=fw.module_id))
         self.port.listen(ELECTION)
         node.watch(liveliness_key(fw.robot, "module", "*"), self._on_token)
         node.subscribe(SIM_STATUS, self._on_status)
@@ -97,6 +97,7 @@ class ModuleRuntime:
             self.firmware.hold()        # a new coordinator: stop moving first
         for part in (self.firmware, self.ir, self.latches):
             part.epoch = max(part.epoch, term.epoch)
+            part.leader = term.leader
         if term.leader == self.module_id:
             # Nothing survives from a dead coordinator's memory: the role
             # starts from what this module kept of the bus, and the sensors.

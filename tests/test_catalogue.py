@@ -13,6 +13,7 @@ from google.protobuf.message import Message
 from bus.backends.local import LocalTransport
 from bus.catalogue import (
     DRIVE,
+    SENSE,
     JOINT_COMMAND,
     JOINT_STATE,
     SCHEMA_VERSION,
@@ -100,7 +101,7 @@ def test_every_topic_round_trips_through_node_publish_and_decode(topic: Topic):
     finally:
         transport.close()
 
-    assert [k for k, _ in raw] == [topic.key(ROBOT, module=3)] * 2
+    assert [k for k, _ in raw] == [topic.key(ROBOT, src=5, module=3)] * 2
     for seq, ((key, payload), msg) in enumerate(zip(raw, sent)):
         got = decode(topic, payload)
         assert type(got) is topic.message
@@ -124,7 +125,7 @@ def test_sequence_numbers_are_per_key():
             node.publish(JOINT_COMMAND, pb.JointCommand(target_module=module), module=module)
     finally:
         transport.close()
-    k1, k2 = JOINT_COMMAND.key(ROBOT, module=1), JOINT_COMMAND.key(ROBOT, module=2)
+    k1, k2 = (JOINT_COMMAND.key(ROBOT, src=0, module=m) for m in (1, 2))
     assert seen == [(k1, 0), (k2, 0), (k1, 1), (k1, 2), (k2, 1)]
 
 
@@ -213,18 +214,24 @@ def test_decode_accepts_a_joint_command_at_half_a_turn(angle: float):
 @pytest.mark.parametrize("topic", TOPICS, ids=lambda t: t.name)
 @pytest.mark.parametrize("robot", ["grow", "other-bot"])
 def test_topic_of_key_maps_concrete_keys_back(topic: Topic, robot: str):
-    key = topic.key(robot, module=17)
+    key = topic.key(robot, src=9, module=17)
     assert "{" not in key and "*" not in key
     assert key.startswith(f"polybot/{robot}/{topic.plane.value}/")
     assert topic_of_key(key) is topic
     if "{module}" in topic.path:
         assert module_of_key(key) == 17
+    if topic.sender == "src":
+        assert topic.sender_of(key) == 9, "a robot-bus key names its sender"
+    elif topic.sender == "module":
+        assert topic.sender_of(key) == 17
 
 
 @pytest.mark.parametrize("key", [
     "polybot/grow/bus/unknown/3",
     "polybot/grow/bus/joint_state",
     "polybot/grow/bus/joint_state/3/extra",
+    "polybot/grow/bus/mission",
+    "polybot/grow/bus/joint_cmd/3",
     "polybot/grow/live/module/3",
     "other/grow/bus/mission",
     "polybot/grow/hw/3/unknown",
@@ -235,12 +242,22 @@ def test_topic_of_key_returns_none_outside_the_catalogue(key: str):
 
 def test_topic_names_and_keys_are_distinct():
     assert len({t.name for t in TOPICS}) == len(TOPICS)
-    assert len({t.key(ROBOT, module=1) for t in TOPICS}) == len(TOPICS)
+    assert len({t.key(ROBOT, src=1, module=1) for t in TOPICS}) == len(TOPICS)
 
 
 def test_keyexpr_covers_every_module_of_a_robot():
     assert JOINT_STATE.keyexpr(ROBOT) == "polybot/grow/bus/joint_state/*"
-    assert JOINT_STATE.key(ROBOT, module=3) == "polybot/grow/bus/joint_state/3"
+    assert JOINT_STATE.key(ROBOT, src=3) == "polybot/grow/bus/joint_state/3"
+    assert JOINT_COMMAND.keyexpr(ROBOT, module=4) == "polybot/grow/bus/joint_cmd/*/4"
+    assert JOINT_COMMAND.key(ROBOT, src=1, module=4) == "polybot/grow/bus/joint_cmd/1/4"
+
+
+def test_every_robot_bus_key_names_its_sender():
+    """Access control lets an identity publish only keys that name it (docs/hosts.md)."""
+    for topic in TOPICS:
+        if topic.plane.value == "bus":
+            assert topic.sender == "src" and topic.path.split("/")[1] == "{src}", topic.name
+    assert DRIVE.sender == "module" and SENSE.sender is None
 
 
 # --------------------------------------------------------------- CAN layouts

@@ -40,7 +40,7 @@ class TestNode:
         sender = Node(transport, ROBOT, src=3)
         got: list[tuple[float, str]] = []
         node.subscribe(JOINT_STATE, lambda msg, key: got.append((msg.angle_rad, key)))
-        key = JOINT_STATE.key(ROBOT, module=3)
+        key = JOINT_STATE.key(ROBOT, src=3)
 
         with caplog.at_level(logging.WARNING, logger="polybot.bus"):
             for _ in range(5):
@@ -59,7 +59,7 @@ class TestNode:
         node = Node(transport, ROBOT, src=0)
         got = []
         node.subscribe(JOINT_STATE, lambda msg, key: got.append(msg))
-        key = JOINT_STATE.key(ROBOT, module=2)
+        key = JOINT_STATE.key(ROBOT, src=2)
         stale = _state()
         stale.header.schema = SCHEMA_VERSION + 1
         nan = _state(math.nan)
@@ -79,31 +79,42 @@ class TestNode:
         a, b = Node(transport, ROBOT, src=1), Node(transport, ROBOT, src=2)
         a.subscribe(JOINT_STATE, lambda msg, key: None)
         b.subscribe(MISSION, lambda msg, key: None)
-        transport.publish(JOINT_STATE.key(ROBOT, module=1), GARBAGE)
+        transport.publish(JOINT_STATE.key(ROBOT, src=1), GARBAGE)
         assert sum(a.dropped.values()) == 1
         assert sum(b.dropped.values()) == 0
 
     def test_subscription_is_narrowed_by_keyexpr(self, transport):
-        node, sender = Node(transport, ROBOT, src=0), Node(transport, ROBOT, src=4)
+        node = Node(transport, ROBOT, src=0)
         got = []
         node.subscribe(JOINT_STATE, lambda msg, key: got.append(key),
-                       keyexpr=JOINT_STATE.key(ROBOT, module=4))
-        sender.publish(JOINT_STATE, _state(), module=4)
-        sender.publish(JOINT_STATE, _state(), module=5)
-        Node(transport, "other", src=4).publish(JOINT_STATE, _state(), module=4)
-        assert got == [JOINT_STATE.key(ROBOT, module=4)]
+                       keyexpr=JOINT_STATE.key(ROBOT, src=4))
+        Node(transport, ROBOT, src=4).publish(JOINT_STATE, _state())
+        Node(transport, ROBOT, src=5).publish(JOINT_STATE, _state())
+        Node(transport, "other", src=4).publish(JOINT_STATE, _state())
+        assert got == [JOINT_STATE.key(ROBOT, src=4)]
+
+    def test_a_header_that_claims_another_sender_than_its_key_is_dropped(self, transport):
+        node, got = Node(transport, ROBOT, src=0), []
+        node.subscribe(JOINT_COMMAND, lambda msg, key: got.append(msg.header.src))
+        forged = pb.JointCommand(target_module=2, epoch=1, angle_rad=0.1)
+        forged.header.schema, forged.header.src = SCHEMA_VERSION, 1       # claims the coordinator
+        transport.publish(JOINT_COMMAND.key(ROBOT, src=3, module=2), forged.SerializeToString())
+        Node(transport, ROBOT, src=1).publish(JOINT_COMMAND, pb.JointCommand(target_module=2),
+                                              module=2)
+        assert got == [1]
+        assert node.dropped[("joint_cmd", "forged")] == 1
 
     def test_queued_mode_runs_handlers_only_in_spin_once(self, transport):
         node = Node(transport, ROBOT, src=0, inline=False)
         sender = Node(transport, ROBOT, src=3)
         got, raw, tokens = [], [], []
         node.subscribe(JOINT_STATE, lambda msg, key: got.append(msg.header.seq))
-        node.subscribe_raw(MISSION.key(ROBOT), lambda key, payload: raw.append(payload))
+        node.subscribe_raw(MISSION.key(ROBOT, src=0), lambda key, payload: raw.append(payload))
         node.watch(f"polybot/{ROBOT}/live/**", lambda key, alive: tokens.append((key, alive)))
 
         sender.publish(JOINT_STATE, _state(), module=3)
         sender.publish(JOINT_STATE, _state(), module=3)
-        transport.publish(MISSION.key(ROBOT), b"raw bytes")
+        transport.publish(MISSION.key(ROBOT, src=0), b"raw bytes")
         sender.token(f"polybot/{ROBOT}/live/module/3")
         assert got == [] and raw == [] and tokens == []  # nothing ran on delivery
 
@@ -120,7 +131,7 @@ class TestNode:
         node = Node(transport, ROBOT, src=0, inline=False)
         got = []
         node.subscribe(JOINT_STATE, lambda msg, key: got.append(msg))
-        transport.publish(JOINT_STATE.key(ROBOT, module=3), GARBAGE)
+        transport.publish(JOINT_STATE.key(ROBOT, src=3), GARBAGE)
         assert sum(node.dropped.values()) == 1
         assert node.spin_once(timeout=0.01) is False
         assert got == []
@@ -140,7 +151,7 @@ def _raw(transport: LocalTransport, topic, msg, stamp_ns: int, src: int, seq: in
     """Publish ``msg`` with a hand-made header, to control arrival order exactly."""
     msg.header.schema = SCHEMA_VERSION
     msg.header.stamp_ns, msg.header.src, msg.header.seq = stamp_ns, src, seq
-    transport.publish(topic.key(ROBOT, **ids), msg.SerializeToString())
+    transport.publish(topic.key(ROBOT, **{"src": src, **ids}), msg.SerializeToString())
 
 
 def _who(batch) -> list[tuple[int, int, str, int]]:
@@ -208,10 +219,10 @@ class TestRobotBusPort:
     def test_send_and_refuse_go_through_the_node(self, transport):
         port = self._port(transport, lockstep=True)
         seen = []
-        transport.subscribe(MISSION.key(ROBOT), lambda k, p: seen.append(k))
+        transport.subscribe(MISSION.keyexpr(ROBOT), lambda k, p: seen.append(k))
         port.send(MISSION, pb.MissionStatus(state=pb.MISSION_RUNNING))
         port.refuse(JOINT_COMMAND, "stale epoch 1 < 2")
-        assert seen == [MISSION.key(ROBOT)]
+        assert seen == [MISSION.key(ROBOT, src=port.node.src)]
         assert port.node.dropped[("joint_cmd", "stale")] == 1
 
 
@@ -283,7 +294,7 @@ class Rig:
         self.states: list[pb.JointState] = []
         Node(transport, ROBOT, src=0).subscribe(
             JOINT_STATE, lambda msg, key: self.states.append(msg),
-            keyexpr=JOINT_STATE.key(ROBOT, module=MODULE))
+            keyexpr=JOINT_STATE.key(ROBOT, src=MODULE))
         self.now_ns = 0
 
     def command(self, angle: float, epoch: int = 1, speed: float = 0.0,

@@ -121,8 +121,8 @@ def test_grow_arm_log_carries_protobuf_schemas(grow_run) -> None:
         assert {"polybot.v1.JointState", "polybot.v1.Sense", "polybot.v1.Drive",
                 "polybot.v1.Truth"} <= set(schemas)
         assert {"polybot/grow/hw/3/sense", "polybot/grow/hw/3/drive",
-                "polybot/grow/bus/joint_state/3", "polybot/grow/bus/joint_cmd/3",
-                "polybot/grow/truth/state", "polybot/grow/bus/mission"} <= topics
+                "polybot/grow/bus/joint_state/3", "polybot/grow/bus/joint_cmd/1/3",
+                "polybot/grow/truth/state", "polybot/grow/bus/mission/1"} <= topics
         assert all(c.message_encoding == "protobuf" for c in summary.channels.values())
 
 
@@ -229,14 +229,15 @@ def test_garbage_on_the_bus_is_counted_logged_once_and_dropped(tmp_path: Path) -
     proc, endpoint, children = _start_long_run(out)
     try:
         transport = open_transport("zenoh", settings=ZenohSettings(mode="client", connect=(endpoint,)))
-        vandal = Node(transport, "longhold", 99, name="vandal")
+        # Without access control (one host, loopback) anyone may claim the coordinator's keys.
+        vandal = Node(transport, "longhold", 1, name="vandal")
         try:
             for _ in range(20):
-                transport.publish(JOINT_COMMAND.key("longhold", module=3), b"\xff\x00garbage")
+                transport.publish(JOINT_COMMAND.key("longhold", src=1, module=3), b"\xff\x00garbage")
                 transport.publish(SENSE.key("longhold", module=3), b"\x12\x34")
             bad_schema = pb.JointCommand(target_module=3, epoch=1, angle_rad=0.1)
             bad_schema.header.schema = 42
-            transport.publish(JOINT_COMMAND.key("longhold", module=3), bad_schema.SerializeToString())
+            transport.publish(JOINT_COMMAND.key("longhold", src=1, module=3), bad_schema.SerializeToString())
             nan = pb.JointCommand(target_module=3, epoch=1, angle_rad=float("nan"))
             vandal.publish(JOINT_COMMAND, nan, module=3)
             far = pb.JointCommand(target_module=3, epoch=1, angle_rad=3.0)
