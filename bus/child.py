@@ -13,7 +13,8 @@ import threading
 
 from bus.node import Node
 from bus.transport import Transport, open_transport
-from bus.zenoh_config import MODES, ZenohSettings
+from bus.errors import TransportError
+from bus.zenoh_config import MODES, TlsFiles, ZenohSettings
 
 PARENT_POLL_S = 0.5
 
@@ -24,11 +25,21 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT")
     g.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT")
     g.add_argument("--zenoh-config", default=None, metavar="FILE")
+    g.add_argument("--zenoh-tls-ca", default=None, metavar="PEM",
+                   help="mutual TLS: the CA certificate (with --zenoh-tls-cert and -key)")
+    g.add_argument("--zenoh-tls-cert", default=None, metavar="PEM")
+    g.add_argument("--zenoh-tls-key", default=None, metavar="PEM")
 
 
 def settings_from_args(args: argparse.Namespace) -> ZenohSettings:
+    files = (args.zenoh_tls_ca, args.zenoh_tls_cert, args.zenoh_tls_key)
+    if any(files) and not all(files):
+        raise TransportError("mutual TLS needs all three of --zenoh-tls-ca, --zenoh-tls-cert "
+                             "and --zenoh-tls-key (made by `polybot certs`)")
+    tls = TlsFiles(*files) if all(files) else None
     return ZenohSettings(mode=args.zenoh_mode, connect=tuple(args.zenoh_connect),
-                         listen=tuple(args.zenoh_listen), config_file=args.zenoh_config)
+                         listen=tuple(args.zenoh_listen), config_file=args.zenoh_config,
+                         tls=tls)
 
 
 def open_child_transport(args: argparse.Namespace) -> Transport:

@@ -34,6 +34,29 @@ def loopback_endpoint(port: int) -> str:
 
 
 @dataclass(frozen=True)
+class TlsFiles:
+    """Mutual TLS: the CA every peer must be signed by, and this identity's certificate and key.
+
+    A router listens and connects with them; a client connects with them.
+    Zenoh's access control then knows each link by its certificate's
+    common name (``deploy/hosts/access.py``).
+    """
+
+    ca: str
+    cert: str
+    key: str
+
+    def config(self, mode: str) -> dict[str, object]:
+        tls: dict[str, object] = {"root_ca_certificate": self.ca, "enable_mtls": True,
+                                  "connect_certificate": self.cert,
+                                  "connect_private_key": self.key,
+                                  "verify_name_on_connect": True}
+        if mode == "router":
+            tls.update(listen_certificate=self.cert, listen_private_key=self.key)
+        return tls
+
+
+@dataclass(frozen=True)
 class ZenohSettings:
     """What a process needs to join a polybot Zenoh network."""
 
@@ -42,10 +65,15 @@ class ZenohSettings:
     listen: tuple[str, ...] = ()
     config_file: str | None = None
     extra: dict[str, object] = field(default_factory=dict)
+    tls: TlsFiles | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise TransportError(f"zenoh mode {self.mode!r} is not one of {', '.join(MODES)}")
+        plain = [ep for ep in (*self.connect, *self.listen) if not ep.startswith("tls/")]
+        if self.tls is not None and plain:
+            raise TransportError(f"endpoint {plain[0]} is not tls/ but this identity uses mutual "
+                                 "TLS; write it as tls/HOST:PORT")
 
     def to_args(self) -> list[str]:
         """Command-line arguments a child process passes back to :func:`settings_from_args`."""
@@ -56,6 +84,9 @@ class ZenohSettings:
             args += ["--zenoh-listen", ep]
         if self.config_file:
             args += ["--zenoh-config", self.config_file]
+        if self.tls is not None:
+            args += ["--zenoh-tls-ca", self.tls.ca, "--zenoh-tls-cert", self.tls.cert,
+                     "--zenoh-tls-key", self.tls.key]
         return args
 
 
@@ -81,6 +112,10 @@ def build_config(settings: ZenohSettings) -> zenoh.Config:
         config.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
     if settings.listen and settings.config_file:
         config.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
+    if settings.tls is not None:
+        config.insert_json5("transport/link/tls", json.dumps(settings.tls.config(settings.mode)))
+        # Only TLS links: a plain TCP connection to a secured router is refused outright.
+        config.insert_json5("transport/link/protocols", json.dumps(["tls"]))
     for key, value in settings.extra.items():
         config.insert_json5(key, json.dumps(value))
     return config

@@ -62,6 +62,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--out", type=Path, default=None,
                      help="run folder (default: runs/<scenario>-<time>)")
     run.add_argument("--quiet", action="store_true", help="no live progress")
+    run.add_argument("--hosts", type=Path, default=None, metavar="HOSTS.toml",
+                     help="run across machines: which process runs on which host "
+                     "(docs/hosts.md); default: all on this host")
 
     curve = sub.add_parser("ir-curve", help="IR intensity against distance and angle (PNG, CSV), "
                            "the analogue of the paper's Fig. 11")
@@ -85,6 +88,12 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--stream", choices=STREAMS, default="evaluation",
                     help="seed stream: evaluation (held out, what is reported) or tuning "
                     "(for development and tests; physics/trial.py)")
+    ev.add_argument("--cluster", choices=("local", "ray"), default="local",
+                    help="local: a pool of processes here; ray: Ray tasks "
+                    "(pip install 'polybot[cluster]')")
+    ev.add_argument("--address", default=None,
+                    help="--cluster ray: auto (a running cluster) or ray://HOST:PORT; "
+                    "default: a Ray instance of this machine's CPUs")
 
     pap = sub.add_parser("paper", help="reproduce the paper's results as a table "
                          "(DIR/paper.md, paper.json); --readme splices it into the README")
@@ -108,6 +117,10 @@ def _parser() -> argparse.ArgumentParser:
     ren.add_argument("--size", default="640x480", help="image size, WIDTHxHEIGHT")
     ren.add_argument("--frames", type=int, default=90, help="frames in the animation")
 
+    from deploy.hosts.commands import add_parsers
+
+    add_parsers(sub)
+
     insp = sub.add_parser("inspect", help="list a log's channels, message counts and time span")
     insp.add_argument("log", type=Path, help="a log.mcap, or a run folder holding one")
     return p
@@ -124,6 +137,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     progress.say(f"polybot: {scenario.name} ({scenario.generation.name}, "
                  f"{len(scenario.module_ids)} modules) over {args.transport}, {args.mode}, "
                  f"seed {scenario.seed}")
+    manifest = None
+    if args.hosts is not None:
+        from deploy.hosts.manifest import load_manifest
+
+        if args.transport != "zenoh":
+            raise PolybotError("--hosts runs over Zenoh; leave out --transport local")
+        manifest = load_manifest(args.hosts)
     if args.transport == "local":
         from deploy.local_run import run_local
 
@@ -131,7 +151,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     else:
         from deploy.launcher import run_zenoh
 
-        result = run_zenoh(scenario, args.mode, out, progress, scenario_path=args.scenario)
+        result = run_zenoh(scenario, args.mode, out, progress, scenario_path=args.scenario,
+                           manifest=manifest)
     _print_result(result.summary)
     extra = ""
     if result.summary.get("phases"):
@@ -318,6 +339,11 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_render(args)
         if args.command == "paper":
             return _cmd_paper(args)
+        if args.command in ("agent", "certs", "module", "physics", "record"):
+            from deploy.hosts import commands
+
+            return {"agent": commands.cmd_agent, "certs": commands.cmd_certs}.get(
+                args.command, commands.cmd_by_hand)(args)
         return _cmd_inspect(args)
     except RunError as err:  # the input was fine; the run could not finish
         print(f"polybot: run failed: {err}", file=sys.stderr)

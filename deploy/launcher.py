@@ -1,108 +1,95 @@
 """The multi-process run over Zenoh: one OS process per part, supervised.
 
-The launcher process is the run's Zenoh router (listening on 127.0.0.1 at a
-free port, multicast scouting off) and its supervisor. It starts the
-recorder, one process per segment and the physics server as fresh
-interpreters (``python -m ...``, never a fork), each in its own process
-group, with its output in ``DIR/logs/``. A child that dies before the end is
-reported with its exit status and the run ends cleanly; Ctrl-C or the end of
-the scenario stops everything within a few seconds.
+The launcher process is its host's Zenoh router (listening on 127.0.0.1 at
+a free port, multicast scouting off) and the supervisor. Where each process
+runs is the placement's business (``deploy/hosts/placement.py``): without
+a manifest all run here; with one (``--hosts``), the router also connects
+to every other host's agent, which starts that host's share
+(``deploy/hosts/remote.py``). Here this module only supervises: it starts
+this host's processes (``deploy/processes.py``), watches every process on
+every host, and ends the run. A process that dies before the end, or a lost
+host, is reported (which process, on which host) and the run ends cleanly;
+Ctrl-C or the end of the scenario stops everything within 5 s.
 """
 
 from __future__ import annotations
 
-import os
 import signal
-import subprocess
-import sys
 import threading
 import time
-from dataclasses import dataclass
+import uuid
 from pathlib import Path
+from typing import Protocol
 
 from bus.errors import RunError
 from bus.node import Node
 from bus.transport import open_transport
-from bus.zenoh_config import ZenohSettings, free_port, loopback_endpoint
-from deploy.flash import module_configs
+from deploy import processes
+from deploy.hosts.manifest import Manifest
+from deploy.hosts.placement import place, process_specs
+from deploy.hosts.remote import Hub, RemoteChild
 from deploy.progress import Progress
 from deploy.summary import ProcessInfo, RunResult, build_summary, write_summary
 from deploy.supervisor import Supervisor
 from physics.scenario import Scenario
 
 GRACE_S = 3.0   # after the physics server ends: time for the others to close their sessions
-TERM_S = 1.0    # after SIGTERM, before SIGKILL
 POLL_S = 0.05
 
 
-@dataclass
-class Child:
+class Supervised(Protocol):
+    """A process of the run, here (``processes.Child``) or on another host (``RemoteChild``)."""
+
     role: str
     module_id: int | None
-    popen: subprocess.Popen[bytes]
-    log_path: Path
+    host: str
 
     @property
-    def label(self) -> str:
-        return self.role if self.module_id is None else f"{self.role} {self.module_id}"
-
-    def tail(self, lines: int = 5) -> str:
-        try:
-            text = self.log_path.read_text(errors="replace").strip().splitlines()
-        except OSError:
-            return ""
-        return "\n".join("    " + line for line in text[-lines:])
+    def label(self) -> str: ...
+    @property
+    def pid(self) -> int: ...
+    def poll(self) -> int | None: ...
+    @property
+    def returncode(self) -> int | None: ...
+    def tail(self, lines: int = 5) -> str: ...
 
 
-def _spawn(role: str, module_id: int | None, args: list[str], logs: Path) -> Child:
-    name = role if module_id is None else f"{role}-{module_id}"
-    log_path = logs / f"{name}.log"
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    with open(log_path, "wb") as log:
-        popen = subprocess.Popen([sys.executable, "-m", *args], stdout=log,
-                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                 start_new_session=True, env=env)
-    return Child(role, module_id, popen, log_path)
+def _ended(c: Supervised) -> str:
+    if isinstance(c, RemoteChild) and c.lost:
+        return f"{c.label} (pid {c.pid}) was lost with its host"
+    return f"{c.label} (pid {c.pid}) exited with status {c.returncode}"
 
 
-def _stop_children(children: list[Child], grace_s: float) -> None:
-    """Wait ``grace_s`` for the children to exit, then SIGTERM, then SIGKILL their groups."""
-    deadline = time.monotonic() + grace_s
-    for sig, wait_s in ((None, grace_s), (signal.SIGTERM, TERM_S), (signal.SIGKILL, TERM_S)):
-        alive = [c for c in children if c.popen.poll() is None]
-        if not alive:
-            return
-        if sig is not None:
-            for c in alive:
-                try:
-                    os.killpg(c.popen.pid, sig)
-                except ProcessLookupError:
-                    pass
-            deadline = time.monotonic() + wait_s
-        for c in alive:
-            try:
-                c.popen.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
+def _stop_all(children: list[Supervised], hub: Hub, grace_s: float) -> None:
+    """Stop this host's processes and every agent's share at once."""
+    local = [c for c in children if isinstance(c, processes.Child)]
+    threads = [threading.Thread(target=a.stop, args=(grace_s,)) for a in hub.agents]
+    for t in threads:
+        t.start()
+    processes.stop(local, grace_s)
+    for t in threads:
+        t.join()
 
 
 def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress | None = None,
-              scenario_path: str | None = None, record: bool = True) -> RunResult:
+              scenario_path: str | None = None, record: bool = True,
+              manifest: Manifest | None = None) -> RunResult:
     progress = progress or Progress(enabled=False)
+    # Bad input ends here, before any process starts: placement, certificates, hosts.
+    placement = place(process_specs(scenario, mode, record, scenario_path), manifest)
+    run_id = f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}-{uuid.uuid4().hex[:6]}"
     out_dir.mkdir(parents=True, exist_ok=True)
-    logs = out_dir / "logs"
-    flash = out_dir / "flash"
-    logs.mkdir(exist_ok=True)
-    flash.mkdir(exist_ok=True)
-    endpoint = loopback_endpoint(free_port())
-    router = open_transport("zenoh", settings=ZenohSettings(mode="router", listen=(endpoint,)))
-    client = ZenohSettings(mode="client", connect=(endpoint,))
+    hub = Hub.open(scenario.robot, placement, manifest, run_id)
+    here = manifest.supervisor if manifest is not None else ""
     # The supervisor joins as a client like everyone else: all it hears then
     # comes over one FIFO link, in causal order (docs/architecture.md, Time).
-    node = Node(open_transport("zenoh", settings=client), scenario.robot, 0, inline=True,
-                name="supervisor")
+    try:
+        node = Node(open_transport("zenoh", settings=hub.client("supervisor")), scenario.robot, 0,
+                    inline=True, name="supervisor")
+    except Exception:
+        hub.close()
+        raise
     supervisor = Supervisor(node, scenario, progress)
-    child_zenoh = client.to_args()
 
     interrupted = threading.Event()
     previous = signal.getsignal(signal.SIGINT)
@@ -110,78 +97,83 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
     if in_main:
         signal.signal(signal.SIGINT, lambda s, f: interrupted.set())
 
-    children: list[Child] = []
+    children: list[Supervised] = []
     failure = ""
+    fetch_failed: list[str] = []
     wall0 = time.monotonic()
     try:
-        if record:
-            children.append(_spawn("recorder", None, ["bus.recorder", "--robot", scenario.robot,
-                                                      "--out", str(out_dir / "log.mcap"),
-                                                      *child_zenoh], logs))
-        for config in module_configs(scenario, lockstep=mode == "lockstep"):
-            path = flash / f"module-{config.firmware.module_id}.json"
-            config.write(path)
-            children.append(_spawn("module", config.firmware.module_id,
-                                   ["modules.process", "--flash", str(path), *child_zenoh], logs))
-        physics = _spawn("physics", None,
-                         ["physics.process", scenario_path or scenario.path,
-                          *(["--seed", str(scenario.seed)] if scenario.trial is None else
-                            ["--seed", str(scenario.trial[0]), "--trial", str(scenario.trial[1]),
-                             "--stream", scenario.trial[2]]),
-                          "--mode", mode, "--expect-supervisor",
-                          *(["--expect-recorder"] if record else []), *child_zenoh],
-                         logs)
-        children.append(physics)
-        progress.say(f"started {len(children)} processes: physics (pid {physics.popen.pid}), "
+        for host, spec in placement.processes:
+            if host == placement.here:
+                children.append(processes.start(spec, out_dir, hub.client(spec.identity), here))
+            else:
+                children.append(hub.agent(host).start(spec))
+        for agent in hub.agents:
+            agent.watch()
+        physics = next(c for c in children if c.role == "physics")
+        where = "" if manifest is None else f" on {len(placement.hosts)} hosts"
+        progress.say(f"started {len(children)} processes{where}: physics (pid {physics.pid}), "
                      f"{len(scenario.module_ids)} modules{', recorder' if record else ''}; "
-                     f"router at {endpoint}")
+                     f"router at {hub.local}")
         stopping = False
-        reported: list[Child] = []
-        while physics.popen.poll() is None:
+        reported: list[Supervised] = []
+        while physics.poll() is None:
             if interrupted.is_set() and not stopping:
                 stopping, failure = True, "interrupted (Ctrl-C)"
                 supervisor.request_stop("interrupted")
                 progress.say("interrupted: stopping every process")
-                _stop_children([physics], GRACE_S)
                 break
-            dead = [c for c in children if c is not physics and c.popen.poll() is not None
+            lost = [a for a in hub.agents if a.lost_reason]
+            if lost and not stopping:
+                a = lost[0]
+                names = ", ".join(c.spec.label for c in a.children) or "no process"
+                failure = f"host {a.name} was lost ({a.lost_reason}); its processes: {names}"
+                stopping = True
+                progress.say(f"{failure}; ending the run")
+                supervisor.request_stop(failure)
+                break
+            dead = [c for c in children if c is not physics and c.poll() is not None
                     and c not in reported]
             survivable = [c for c in dead if c.role == "module"
                           and scenario.task.on_module_loss == "continue"]
             for c in survivable:
                 reported.append(c)
-                progress.say(f"{c.label} (pid {c.popen.pid}) exited with status "
-                             f"{c.popen.returncode}; the robot goes on without it "
+                progress.say(f"{_ended(c)}; the robot goes on without it "
                              "(on_module_loss = \"continue\")")
             dead = [c for c in dead if c not in survivable]
             if dead and not stopping and not supervisor.finished.is_set():
                 c = dead[0]
                 stopping = True
-                failure = f"{c.label} (pid {c.popen.pid}) exited with status {c.popen.returncode}"
+                failure = _ended(c)
                 progress.say(f"{failure}; ending the run. Its last output:\n{c.tail()}")
                 supervisor.request_stop(failure)
-                _stop_children([physics], GRACE_S)
                 break
             time.sleep(POLL_S)
-        if physics.popen.returncode not in (0, None) and not failure:
-            failure = (f"physics (pid {physics.popen.pid}) exited with status "
-                       f"{physics.popen.returncode}")
+        if physics.returncode not in (0, None) and not failure:
+            failure = _ended(physics)
             progress.say(f"{failure}. Its last output:\n{physics.tail()}")
     finally:
-        _stop_children(children, GRACE_S)
+        _stop_all(children, hub, GRACE_S)
+        for agent in hub.agents:
+            fetch_failed += agent.fetch(out_dir)
         if in_main:
             signal.signal(signal.SIGINT, previous)
         progress.done()
         node.close()
-        router.close()
+        hub.close()
     wall = time.monotonic() - wall0
-    leaked = [c for c in children if c.popen.poll() is None]
+    leaked = [c for c in children if c.poll() is None]
     if leaked:
         raise RunError(f"could not stop {', '.join(c.label for c in leaked)}")
     evaluation = supervisor.evaluate(failure)
-    processes = [ProcessInfo(c.role, c.module_id, c.popen.pid, c.popen.returncode)
-                 for c in children]
-    summary = build_summary(scenario, "zenoh", mode, wall, supervisor, evaluation, processes)
-    summary["router"] = endpoint
+    infos = [ProcessInfo(c.role, c.module_id, c.pid,
+                         None if isinstance(c, RemoteChild) and c.lost else c.returncode,
+                         c.host or None) for c in children]
+    summary = build_summary(scenario, "zenoh", mode, wall, supervisor, evaluation, infos)
+    summary["router"] = hub.local
+    if manifest is not None:
+        summary["hosts"] = {"manifest": str(manifest.path), "launcher": manifest.supervisor,
+                            "secure": manifest.secure,
+                            "agents": {h.name: str(h.router) for h in manifest.agents},
+                            "fetch_failed": fetch_failed}
     write_summary(out_dir, summary)
-    return RunResult(out_dir, summary, evaluation, processes)
+    return RunResult(out_dir, summary, evaluation, infos)

@@ -20,6 +20,7 @@ class ProcessInfo:
     module_id: int | None
     pid: int
     exit_status: int | None = None
+    host: str | None = None          # the manifest's host; None in a single-host run
 
 
 @dataclass
@@ -57,7 +58,8 @@ def build_summary(scenario: Scenario, transport: str, mode: str, wall_time_s: fl
         "failure": evaluation.failure,
         "checks": [c.as_dict() for c in evaluation.checks],
         "processes": [{"role": p.role, "module_id": p.module_id, "pid": p.pid,
-                       "exit_status": p.exit_status} for p in processes],
+                       "exit_status": p.exit_status,
+                       **({"host": p.host} if p.host is not None else {})} for p in processes],
         "joints": [{"module_id": j.module_id, "commanded_deg": round(j.commanded_deg, 4),
                     "final_deg": round(j.final_deg, 4), "error_deg": round(j.error_deg, 4)}
                    for j in evaluation.joints],
