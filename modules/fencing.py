@@ -21,6 +21,6 @@ def fence_problem(msg: Message, epoch: int, leader: int | None) -> str | None:
     if msg.epoch < epoch:
         return f"stale epoch {msg.epoch} < {epoch}"
     if leader is not None and msg.header.src != leader:
-        return (f"usurper: module {msg.header.src} is not the coordinator "
-                f"(module {leader}, term {epoch})")
+        return (f"usurper module {msg.header.src} (the coordinator of term {epoch} "
+                f"is module {leader})")
     return None

@@ -48,7 +48,8 @@ class SegmentFirmware:
         limit = self.config.joint_limit_rad
         problem = fence_problem(msg, self.epoch, self.leader)
         if problem:
-            self.rejected = True
+            # Counted, but not flagged: the flag answers this term's coordinator, and a
+            # deposed coordinator's or an intruder's command must leave no trace.
             self.port.refuse(topic, problem)
             return
         if abs(msg.angle_rad) > limit + FLOAT32_SLACK:

@@ -28,7 +28,7 @@ def _ip(*args: str) -> None:
 
 
 @dataclass
-class TestNet:
+class HostNet:
     """``hosts`` namespaces: ``names[0]`` the hub, the others leaves."""
 
     hosts: int
@@ -40,7 +40,7 @@ class TestNet:
         """Host ``i``'s own address (the hub's towards leaf 1 for i = 0)."""
         return f"{SUBNET}.{max(i, 1)}.{1 if i == 0 else 2}"
 
-    def create(self) -> TestNet:
+    def create(self) -> HostNet:
         if os.geteuid() != 0:
             raise NamespacesUnavailable("network namespaces need root")
         if shutil.which("ip") is None:

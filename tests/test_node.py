@@ -353,7 +353,7 @@ class TestSegmentFirmware:
 
         rig.command(-0.2, epoch=4)
         state = rig.next_state()
-        assert state.flags & REJECTED
+        assert not state.flags & REJECTED, "only this term's coordinator hears of refusals"
         assert state.target_rad == pytest.approx(0.2)  # the older term's command is ignored
         assert rig.node.dropped[("joint_cmd", "stale")] == 1
         assert sum(rig.node.dropped.values()) == 1
@@ -371,8 +371,21 @@ class TestSegmentFirmware:
         assert rig.next_state().target_rad == pytest.approx(0.3)
         rig.command(0.0, epoch=1)
         state = rig.next_state()
-        assert state.flags & REJECTED
+        assert not state.flags & REJECTED
         assert state.target_rad == pytest.approx(0.3)
+        assert rig.node.dropped[("joint_cmd", "stale")] == 1
+
+    def test_refuses_a_command_from_a_module_that_does_not_coordinate(self, rig):
+        rig.fw.leader = 1
+        usurper = Node(rig.node.transport, ROBOT, src=3, name="usurper")
+        usurper.publish(JOINT_COMMAND, pb.JointCommand(target_module=MODULE, epoch=1,
+                                                       angle_rad=0.4), module=MODULE)
+        state = rig.next_state()
+        assert state.target_rad == 0.0 and not state.flags & REJECTED
+        assert rig.node.dropped[("joint_cmd", "usurper")] == 1
+        rig.command(0.2)
+        assert rig.next_state().target_rad == pytest.approx(0.2)
+        assert rig.fw.accepted == {1: 1}
 
     def test_ignores_commands_for_other_modules(self, rig):
         rig.command(0.5, target=3)

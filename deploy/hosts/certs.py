@@ -183,6 +183,10 @@ def check_signed(certs: Path, name: str) -> CertInfo:
 
 def check_host(certs: Path, host: str, address: str | None) -> CertInfo:
     """The host's certificate: of this CA, for this host, naming its address and loopback."""
+    info = read_cert(certs / f"{host_identity(host)}.pem")
+    if info.common_name != host_identity(host):
+        raise CertError(f"{info.path} does not match host {host}: it is the certificate of "
+                        f"{info.common_name!r}; remake it with `polybot certs --hosts HOSTS.toml`")
     info = check_signed(certs, host_identity(host))
     wanted = [a for a in (address, "127.0.0.1") if a]
     missing = [a for a in wanted if a not in info.addresses]
