@@ -205,10 +205,17 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     if args.trials < 1 or jobs < 1:
         raise PolybotError(f"--trials {args.trials} --jobs {jobs}: both must be at least 1; "
                            "pass e.g. --trials 20 --jobs 2")
+    if args.cluster == "ray":
+        from deploy.cluster import require_ray
+
+        require_ray()                                      # a missing Ray is bad input: exit 2 now
+    elif args.address is not None:
+        raise PolybotError("--address is for --cluster ray; leave it out")
     out = out_dir(args.out or
                   Path("runs") / f"eval-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}")
     print(f"polybot eval: {scenario.name}, {args.trials} trials of the {args.stream} stream "
-          f"over {args.transport}, {jobs} at once, seed {scenario.seed}", file=sys.stderr)
+          f"over {args.transport}, {jobs} at once{' on Ray' if args.cluster == 'ray' else ''}, "
+          f"seed {scenario.seed}", file=sys.stderr)
     ok = [0]
 
     def on_result(summary: dict, done: int, total: int) -> None:
@@ -222,7 +229,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
               f"{100 * lo:.0f}-{100 * hi:.0f} %)", file=sys.stderr, flush=True)
 
     result = evaluate(args.scenario, args.trials, args.transport, jobs, out, args.record,
-                      on_result, args.stream)
+                      on_result, args.stream, args.cluster, args.address)
     o = result["overall"]
     print(f"{'phase':<13} {'success':>9} {'95% CI':>13}  end error median / p90 (ground truth)")
     for name, ph in result["phases"].items():

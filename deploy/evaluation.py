@@ -17,7 +17,6 @@ from __future__ import annotations
 import json
 import math
 import re
-import multiprocessing as mp
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable
@@ -28,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from bus.errors import PolybotError
+from deploy.cluster import batch_size, trial_pool
 from deploy.judge import phase_bound
 from physics import bounds
 from physics.trial import check_stream, trial_scenario
@@ -92,9 +92,10 @@ def run_trial(job: TrialJob) -> dict[str, Any]:
 def run_trials(scenario_path: str, trials: int, transport: str, jobs: int, out_dir: Path,
                record: bool = False,
                on_result: Callable[[dict[str, Any], int, int], None] | None = None,
-               stream: str = "evaluation") -> list[dict[str, Any]]:
-    """Run ``trials`` trials of ``stream`` on ``jobs`` worker processes; their summaries in
-    trial order."""
+               stream: str = "evaluation", cluster: str = "local",
+               address: str | None = None) -> list[dict[str, Any]]:
+    """Run ``trials`` trials of ``stream`` on ``jobs`` workers (a local pool, or Ray:
+    ``deploy/cluster.py``); their summaries in trial order."""
     if trials < 1:
         raise PolybotError(f"--trials {trials}: need at least one trial; pass e.g. --trials 20")
     if jobs < 1:
@@ -103,9 +104,9 @@ def run_trials(scenario_path: str, trials: int, transport: str, jobs: int, out_d
     work = [TrialJob(scenario_path, i, transport, str(out_dir / "trials" / f"trial-{i:04d}"),
                      record, stream) for i in range(trials)]
     results: list[dict[str, Any]] = []
-    ctx = mp.get_context("spawn")    # never fork a process that may hold a Zenoh session
-    with ctx.Pool(processes=min(jobs, trials)) as pool:
-        for summary in pool.imap_unordered(run_trial, work):
+    with trial_pool(cluster, min(jobs, trials), address) as (pool, chunk):
+        chunk = chunk or batch_size(trials, min(jobs, trials))
+        for summary in pool.imap_unordered(run_trial, work, chunksize=chunk):
             results.append(summary)
             if on_result:
                 on_result(summary, len(results), trials)
@@ -264,7 +265,8 @@ def write_plots(result: dict[str, Any], summaries: list[dict[str, Any]], out_dir
 def evaluate(scenario_path: str, trials: int, transport: str, jobs: int, out_dir: Path,
              record: bool = False,
              on_result: Callable[[dict[str, Any], int, int], None] | None = None,
-             stream: str = "evaluation") -> dict[str, Any]:
+             stream: str = "evaluation", cluster: str = "local",
+             address: str | None = None) -> dict[str, Any]:
     """Run the trials of ``stream``, write ``eval.json`` and the plots into ``out_dir``; the
     aggregate."""
     from physics.scenario import load_scenario
@@ -273,12 +275,12 @@ def evaluate(scenario_path: str, trials: int, transport: str, jobs: int, out_dir
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     summaries = run_trials(scenario_path, trials, transport, jobs, out_dir, record, on_result,
-                           stream)
+                           stream, cluster, address)
     wall = time.monotonic() - t0
     phases = scenario.task.phases if scenario.task.kind == "dock" else ()
     gen = scenario.generation.name
     result = {"scenario": scenario.name, "scenario_path": scenario_path, "seed": scenario.seed,
-              "stream": stream, "transport": transport, "jobs": jobs,
+              "stream": stream, "transport": transport, "jobs": jobs, "cluster": cluster,
               "spreads": {"joint_jitter_deg": scenario.evaluation.joint_jitter_deg,
                           "frame_jitter_mm": scenario.evaluation.frame_jitter_mm,
                           "frame_jitter_deg": scenario.evaluation.frame_jitter_deg},

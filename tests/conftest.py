@@ -41,12 +41,14 @@ def no_leaked_processes() -> Iterator[None]:
         if not leaked:
             break
         time.sleep(0.1)
+    described = []
     for p in leaked:
         try:
+            described.append((p.pid, p.cmdline()))
             p.kill()
-        except psutil.NoSuchProcess:
+        except psutil.NoSuchProcess:    # a zombie or gone meanwhile: it ended after all
             pass
-    assert not leaked, f"leaked processes: {[(p.pid, p.cmdline()) for p in leaked]}"
+    assert not described, f"leaked processes: {described}"
 
 
 def polybot_cmd(*args: str) -> list[str]:
