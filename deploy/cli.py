@@ -134,9 +134,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario).with_seed(args.seed)
     out = out_dir(args.out or Path("runs") / f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}")
     progress = Progress(enabled=not args.quiet)
-    progress.say(f"polybot: {scenario.name} ({scenario.generation.name}, "
-                 f"{len(scenario.module_ids)} modules) over {args.transport}, {args.mode}, "
-                 f"seed {scenario.seed}")
+    banner = (f"polybot: {scenario.name} ({scenario.generation.name}, "
+              f"{len(scenario.module_ids)} modules) over {args.transport}, {args.mode}, "
+              f"seed {scenario.seed}")
     manifest = None
     if args.hosts is not None:
         from deploy.hosts.manifest import load_manifest
@@ -144,15 +144,18 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if args.transport != "zenoh":
             raise PolybotError("--hosts runs over Zenoh; leave out --transport local")
         manifest = load_manifest(args.hosts)
+        banner += f", on {len(manifest.hosts)} hosts ({args.hosts})"
     if args.transport == "local":
         from deploy.local_run import run_local
+
+        progress.say(banner)
 
         result = run_local(scenario, args.mode, out, progress)
     else:
         from deploy.launcher import run_zenoh
 
         result = run_zenoh(scenario, args.mode, out, progress, scenario_path=args.scenario,
-                           manifest=manifest)
+                           manifest=manifest, banner=banner)
     _print_result(result.summary)
     extra = ""
     if result.summary.get("phases"):

@@ -73,13 +73,19 @@ def _stop_all(children: list[Supervised], hub: Hub, grace_s: float) -> None:
 
 def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress | None = None,
               scenario_path: str | None = None, record: bool = True,
-              manifest: Manifest | None = None) -> RunResult:
+              manifest: Manifest | None = None, banner: str = "") -> RunResult:
+    """Run ``scenario`` as one process per part, placed by ``manifest`` (None: all here).
+
+    ``banner`` is said once the input has passed every check (bad input is one line).
+    """
     progress = progress or Progress(enabled=False)
     # Bad input ends here, before any process starts: placement, certificates, hosts.
     placement = place(process_specs(scenario, mode, record, scenario_path), manifest)
     run_id = f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}-{uuid.uuid4().hex[:6]}"
-    out_dir.mkdir(parents=True, exist_ok=True)
     hub = Hub.open(scenario.robot, placement, manifest, run_id)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if banner:
+        progress.say(banner)
     here = manifest.supervisor if manifest is not None else ""
     # The supervisor joins as a client like everyone else: all it hears then
     # comes over one FIFO link, in causal order (docs/architecture.md, Time).
