@@ -29,7 +29,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tests.netns import HostNet  # noqa: E402
+from tests.netns import HostNet, NamespacesUnavailable  # noqa: E402
 
 GROW = str(ROOT / "scenarios" / "g2_grow_arm.toml")
 PORT = 7447
@@ -98,7 +98,11 @@ def main() -> None:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--repeats", type=int, default=2)
     args = p.parse_args()
-    net = HostNet(2, tag=f"pbb{os.getpid()}").create()
+    try:
+        net = HostNet(2, tag=f"pbb{os.getpid()}").create()
+    except NamespacesUnavailable as err:
+        print(json.dumps({"benchmark": "hosts", "skipped": f"no test hosts here: {err}"}))
+        return
     cases: dict[str, list[dict]] = {"one_host": [], "two_namespaces_tcp": [],
                                     "two_namespaces_mtls": []}
     try:

@@ -69,6 +69,13 @@ class ZenohTransport(Transport):
         self._lock = threading.Lock()
         self._closed = False
 
+    @property
+    def session(self) -> Any:
+        """The ``zenoh.Session``, for what the Transport contract leaves out (the agent's
+        queries, ``deploy/hosts/``); it closes with this transport."""
+        self._check_open()
+        return self._session
+
     def _check_open(self) -> None:
         if self._closed:
             raise TransportError("this Zenoh transport is closed; open a new one")

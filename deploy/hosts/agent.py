@@ -90,19 +90,16 @@ class Agent:
 
     # -- serving ------------------------------------------------------------
     def open(self) -> None:
-        import zenoh
+        from bus.transport import open_transport
 
-        from bus.backends.zenoh import ZenohTransport  # the config and its errors, once
-
-        self._transport = ZenohTransport(self.settings)
-        self._session = self._transport._session
+        self._transport = open_transport("zenoh", settings=self.settings)
+        self._session = self._transport.session  # type: ignore[attr-defined]
         handlers = {"hello": self._hello, "start": self._start, "status": self._status,
                     "stop": self._stop, "fetch": self._fetch}
         for verb, handler in handlers.items():
             key = agent_key(self.name, verb)
             self._queryables.append(self._session.declare_queryable(
                 key, lambda q, h=handler, k=key: self._answer(q, h, k)))
-        del zenoh
 
     def _answer(self, query: Any, handler: Any, key: str) -> None:
         with query:

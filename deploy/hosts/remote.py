@@ -224,7 +224,7 @@ class Hub:
         deadline = time.monotonic() + HELLO_TIMEOUT_S
         while True:   # the router links come up in the background; ask until one answers
             try:
-                raw = call(self.router._session, host, "hello", proto.Hello(), timeout=1.0)
+                raw = call(self.router.session, host, "hello", proto.Hello(), timeout=1.0)
                 break
             except AgentError as err:
                 if "no agent answers" not in str(err) or time.monotonic() > deadline:
@@ -244,7 +244,7 @@ class Hub:
                 raise certs_mod.CertError(
                     f"the agent on {host.name} presents another certificate than "
                     f"{expected.path}; copy that certificate (and its key) to {host.name}")
-        return RemoteHost(self.router._session, host, run_id)
+        return RemoteHost(self.router.session, host, run_id)
 
     def client(self, identity: str) -> ZenohSettings:
         """How a process of this host joins: a client of this router, with its own identity."""
