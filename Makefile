@@ -29,6 +29,7 @@ bench: $(STAMP)
 	$(PY) bench/eval_throughput.py
 	$(PY) bench/process_memory.py
 	$(PY) bench/eval_cluster.py
+	$(PY) bench/mtls.py
 	$(PY) bench/hosts.py
 
 # The paper's results, reproduced: 100 trials of every shipped scenario (about half an hour).

@@ -127,6 +127,15 @@ def test_a_certificate_that_does_not_match_its_host_is_refused(made: Path, tmp_p
         certs.check_host(made, "hand", "10.0.0.4")
 
 
+def test_an_agent_with_another_hosts_certificate_does_not_start(made: Path) -> None:
+    done = run_polybot("agent", "--name", "arm", "--listen", "tls/10.0.0.9:7447", "--certs",
+                       str(made), timeout=30)
+    assert done.returncode == 2 and done.stderr.strip().count("\n") == 0
+    assert "does not match host arm" in done.stderr and "not 10.0.0.9" in done.stderr
+    done = run_polybot("agent", "--name", "arm", "--listen", "tls/10.0.0.2:7447", timeout=30)
+    assert done.returncode == 2 and "tls/ needs --certs" in done.stderr
+
+
 def _may_publish(identity: str, key: str) -> bool:
     grants = role_rights(identity, ROBOT).grants
     return any(keyexpr_matches(k, key) for k in grants.get((PUB, "ingress"), []))

@@ -119,7 +119,8 @@ def host_rights(host: str, forwards: list[str], robot: str, *, hub: bool,
     return rights
 
 
-def _document(identities: list[tuple[str, Rights]]) -> dict[str, Any]:
+def acl_document(identities: list[tuple[str, Rights]]) -> dict[str, Any]:
+    """Zenoh's ``access_control`` section: one subject and policy per identity, default deny."""
     subjects: list[dict[str, Any]] = []
     rules: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
@@ -144,7 +145,7 @@ def hub_access_control(placement: Placement, robot: str, agents: list[str]) -> d
         if host != placement.here:
             mine = [s.identity for h, s in placement.processes if h == host]
             identities.append((host_identity(host), host_rights(host, mine, robot, hub=False)))
-    return _document(identities)
+    return acl_document(identities)
 
 
 def agent_access_control(agent: str, certificates: list[str]) -> dict[str, Any]:
@@ -159,4 +160,4 @@ def agent_access_control(agent: str, certificates: list[str]) -> dict[str, Any]:
     for c in certificates:
         if c.startswith("host-") and c != host_identity(agent):
             identities.append((c, host_rights(c, roles, "*", hub=True, agent=agent)))
-    return _document(identities)
+    return acl_document(identities)

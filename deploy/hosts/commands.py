@@ -16,7 +16,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                         "places on it (see docs/hosts.md)")
     ag.add_argument("--listen", required=True, metavar="ENDPOINT",
                     help="this host's own address, e.g. tls/10.0.0.2:7447 (never 0.0.0.0)")
-    ag.add_argument("--name", required=True, help="this host's name in the hosts manifest")
+    ag.add_argument("--name", default=None,
+                    help="this host's name in the hosts manifest (default: the machine's "
+                    "hostname, lower-case)")
     ag.add_argument("--certs", type=Path, default=None,
                     help="folder made by `polybot certs` (mutual TLS, access control)")
     ag.add_argument("--workdir", type=Path, default=None,
@@ -55,9 +57,12 @@ def cmd_agent(args: argparse.Namespace) -> int:
     from deploy.hosts.agent import run_agent
     from deploy.hosts.manifest import parse_endpoint
 
+    import socket
+
     listen = parse_endpoint(args.listen, "--listen")
-    workdir = args.workdir or Path("runs") / f"agent-{args.name}"
-    return run_agent(args.name, listen, workdir.resolve(),
+    name = args.name or socket.gethostname().split(".")[0].lower()
+    workdir = args.workdir or Path("runs") / f"agent-{name}"
+    return run_agent(name, listen, workdir.resolve(),
                      args.certs.resolve() if args.certs else None)
 
 

@@ -41,6 +41,10 @@ class AgentError(PolybotError):
     """An agent refused a request or did not answer."""
 
 
+class NoAnswer(AgentError):
+    """Nobody answered for that host within the time given."""
+
+
 @dataclass
 class RemoteChild:
     """A process an agent started for this run (the same face as ``processes.Child``)."""
@@ -174,8 +178,8 @@ def call(session: Any, host: Host, verb: str, msg: Any, timeout: float) -> bytes
         if reply.ok is not None:
             return reply.ok.payload.to_bytes()
         raise AgentError(f"agent {host.name}: {reply.err.payload.to_bytes().decode(errors='replace')}")
-    raise AgentError(f"no agent answers for host {host.name} at {host.router} "
-                     f"within {timeout:g} s")
+    raise NoAnswer(f"no agent answers for host {host.name} at {host.router} "
+                   f"within {timeout:g} s")
 
 
 @dataclass
@@ -227,10 +231,12 @@ class Hub:
                 raw = call(self.router.session, host, "hello", proto.Hello(), timeout=1.0)
                 break
             except AgentError as err:
-                if "no agent answers" not in str(err) or time.monotonic() > deadline:
+                if not isinstance(err, NoAnswer) or time.monotonic() > deadline:
+                    problem = (f"host cannot be reached: no agent answers at {host.router} "
+                               f"within {HELLO_TIMEOUT_S:g} s" if isinstance(err, NoAnswer)
+                               else str(err))
                     raise HostsError(
-                        self.manifest_path, f"hosts.{host.name}", f"host cannot be reached: {err}" if "no agent" in str(err)
-                        else str(err),
+                        self.manifest_path, f"hosts.{host.name}", problem,
                         f"run `polybot agent --name {host.name} --listen {host.router}"
                         f"{' --certs DIR' if self.certs else ''}` there, and check the address"
                     ) from None
