@@ -253,13 +253,14 @@ def test_a_replayed_command_from_an_old_term_is_refused_and_the_dock_completes(
     summary = json.loads((out / "summary.json").read_text())
     assert summary["success"] is True, summary["failure"]
     assert summary["coordinator"]["epoch"] == 2
-    assert report["newer_term"] is True and report["captured"] > 0
+    assert report["newer_term"] is True and report["captured"] > 0, report
     assert report["sent"] == report["captured"]
     accepted, dropped = _module_counts(out / "logs" / "module-3.log")
     recorded = _commands(out / "log.mcap", 1, 3)
-    assert len(recorded) == 2 * report["captured"], "the replays passed the router (same identity)"
-    assert accepted.get("1") == report["captured"], "module 3 accepted a replayed command"
-    assert dropped.get("joint_cmd stale", 0) >= report["sent"]
+    legit = len({c.header.seq for c in recorded})      # a replay is an exact copy
+    assert len(recorded) - legit == report["sent"], "the replays pass the router (same identity)"
+    assert accepted.get("1") == legit, f"module 3 accepted a replayed command: {accepted}"
+    assert dropped.get("joint_cmd stale", 0) >= report["sent"], dropped
 
 
 def _descendants(agents: Agents) -> list[psutil.Process]:
