@@ -30,6 +30,7 @@ class SegmentFirmware:
         self.epoch = 0                      # newest coordinator term seen
         self.leader: int | None = None      # its coordinator (set by the module's runtime)
         self.accepted: Counter[int] = Counter()   # joint commands acted on, by sender
+        self._last_seq: dict[int, int] = {}         # newest command acted on, by sender
         self.target: float | None = None    # commanded angle, None until the first tick
         self.speed = config.default_speed_rad_s
         self.trajectory = 0.0               # the speed-limited servo setpoint
@@ -52,6 +53,11 @@ class SegmentFirmware:
             # deposed coordinator's or an intruder's command must leave no trace.
             self.port.refuse(topic, problem)
             return
+        if msg.header.seq <= self._last_seq.get(msg.header.src, -1):
+            # A sender numbers its commands; one not newer than the last acted on is a copy.
+            self.port.refuse(topic, f"replay of command {msg.header.seq} from module "
+                             f"{msg.header.src} (newest acted on: {self._last_seq[msg.header.src]})")
+            return
         if abs(msg.angle_rad) > limit + FLOAT32_SLACK:
             self.rejected = True
             self.port.refuse(topic, f"out-of-range angle {math.degrees(msg.angle_rad):.1f} deg "
@@ -59,6 +65,7 @@ class SegmentFirmware:
             return
         self.epoch = msg.epoch
         self.accepted[msg.header.src] += 1
+        self._last_seq[msg.header.src] = msg.header.seq
         self.target = max(-limit, min(limit, msg.angle_rad))
         self.speed = msg.max_speed_rad_s or self.config.default_speed_rad_s
         self.rejected = False

@@ -259,8 +259,12 @@ def test_a_replayed_command_from_an_old_term_is_refused_and_the_dock_completes(
     recorded = _commands(out / "log.mcap", 1, 3)
     legit = len({c.header.seq for c in recorded})      # a replay is an exact copy
     assert len(recorded) - legit == report["sent"], "the replays pass the router (same identity)"
-    assert accepted.get("1") == legit, f"module 3 accepted a replayed command: {accepted}"
-    assert dropped.get("joint_cmd stale", 0) >= report["sent"], dropped
+    # The firmware acts on each numbered command at most once, so acting on more than the
+    # distinct commands would mean a replay was accepted. (The dying coordinator's last
+    # command may come in after the new term: refused as stale too.)
+    assert 0 < accepted.get("1", 0) <= legit, f"module 3 accepted a replayed command: {accepted}"
+    refused = dropped.get("joint_cmd stale", 0) + dropped.get("joint_cmd replay", 0)
+    assert accepted["1"] + refused == legit + report["sent"], (accepted, dropped)
 
 
 def _descendants(agents: Agents) -> list[psutil.Process]:

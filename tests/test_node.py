@@ -375,6 +375,17 @@ class TestSegmentFirmware:
         assert state.target_rad == pytest.approx(0.3)
         assert rig.node.dropped[("joint_cmd", "stale")] == 1
 
+    def test_acts_on_each_command_once_a_copy_is_refused(self, rig):
+        rig.command(0.2)
+        assert rig.next_state().target_rad == pytest.approx(0.2)
+        copy = pb.JointCommand(target_module=MODULE, epoch=1, angle_rad=-0.3)
+        copy.header.schema, copy.header.src, copy.header.seq = SCHEMA_VERSION, 1, 0
+        rig.node.transport.publish(JOINT_COMMAND.key(ROBOT, src=1, module=MODULE),
+                                   copy.SerializeToString())
+        assert rig.next_state().target_rad == pytest.approx(0.2)
+        assert rig.node.dropped[("joint_cmd", "replay")] == 1
+        assert rig.fw.accepted == {1: 1}
+
     def test_refuses_a_command_from_a_module_that_does_not_coordinate(self, rig):
         rig.fw.leader = 1
         usurper = Node(rig.node.transport, ROBOT, src=3, name="usurper")
