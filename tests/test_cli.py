@@ -36,10 +36,17 @@ def _out_args(command: str, out: str, grow_scenario: str, run_dir: str) -> tuple
             "eval": ("eval", grow_scenario, "--trials", "1", "--stream", "tuning", "--out", out),
             "ir-curve": ("ir-curve", "--generation", "G3", "--out", out),
             "render": ("render", run_dir, "--out", out),
-            "paper": ("paper", "--quick", "--stream", "tuning", "--out", out)}[command]
+            "paper": ("paper", "--quick", "--stream", "tuning", "--out", out),
+            "certs": ("certs", "--hosts", f"{run_dir}/hosts.toml", "--scenario", grow_scenario,
+                      "--out", out),
+            "module": ("module", "--scenario", grow_scenario, "--id", "1", "--connect",
+                       "tcp/127.0.0.1:9", "--out", out),
+            "record": ("record", "--scenario", grow_scenario, "--connect", "tcp/127.0.0.1:9",
+                       "--out", out)}[command]
 
 
-@pytest.mark.parametrize("command", ["run", "eval", "ir-curve", "render", "paper"])
+@pytest.mark.parametrize("command", ["run", "eval", "ir-curve", "render", "paper", "certs",
+                                     "module", "record"])
 @pytest.mark.parametrize("kind", ["a file", "unmakeable"])
 def test_an_out_folder_that_cannot_be_written_gives_one_line_and_status_2(
         tmp_path: Path, command: str, kind: str) -> None:
@@ -49,6 +56,7 @@ def test_an_out_folder_that_cannot_be_written_gives_one_line_and_status_2(
     run_dir = tmp_path / "run"            # render checks --out after reading the run
     run_dir.mkdir()
     (run_dir / "summary.json").write_text("{}")
+    (run_dir / "hosts.toml").write_text('[hosts.base]\n[place]\nsupervisor = "base"\n')
     done = run_polybot(*_out_args(command, out, str(SCENARIOS / "g2_grow_arm.toml"), str(run_dir)))
     assert done.returncode == 2, (command, done.stdout, done.stderr)
     assert done.stderr.count("\n") == 1 and "Traceback" not in done.stderr, done.stderr

@@ -59,9 +59,11 @@ def cmd_agent(args: argparse.Namespace) -> int:
 
     import socket
 
+    from deploy.cli import out_dir
+
     listen = parse_endpoint(args.listen, "--listen")
     name = args.name or socket.gethostname().split(".")[0].lower()
-    workdir = args.workdir or Path("runs") / f"agent-{name}"
+    workdir = out_dir(args.workdir or Path("runs") / f"agent-{name}", "--workdir")
     return run_agent(name, listen, workdir.resolve(),
                      args.certs.resolve() if args.certs else None)
 
@@ -78,6 +80,9 @@ def cmd_certs(args: argparse.Namespace) -> int:
         raise PolybotError(f"{args.hosts}: no [security] certs folder; add it or pass --out DIR")
     if args.days < 1:
         raise PolybotError(f"--days {args.days}: certificates must be valid at least a day")
+    from deploy.cli import out_dir
+
+    out = out_dir(out)
     hosts = {}
     for host in manifest.hosts.values():
         if host.router is not None and not is_ip(host.router.address):
@@ -120,7 +125,9 @@ def cmd_by_hand(args: argparse.Namespace) -> int:
     if spec is None:
         raise PolybotError(f"--id {module_id}: the scenario has no module {module_id} "
                            f"(its modules: {', '.join(map(str, scenario.module_ids))})")
-    out = args.out or Path(tempfile.mkdtemp(prefix=f"polybot-{spec.name}-"))
+    from deploy.cli import out_dir
+
+    out = out_dir(args.out) if args.out else Path(tempfile.mkdtemp(prefix=f"polybot-{spec.name}-"))
     for name, text in spec.files.items():
         (out / name).parent.mkdir(parents=True, exist_ok=True)
         (out / name).write_text(text)
