@@ -5,7 +5,8 @@
 Runs the same trials back to back with ``--cluster local`` (a spawn pool)
 and ``--cluster ray`` (a local Ray instance of ``--jobs`` CPUs, started and
 shut down inside the measurement), and reports trials per minute of each
-and whether the trials came out the same. Needs ``pip install 'polybot[cluster]'``.
+and whether the trials came out the same (tuning-stream trials: this is a
+speed figure, not a reported result). Needs ``pip install 'polybot[cluster]'``.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="polybot-cluster-bench-") as tmp:
         for cluster in ("local", "ray"):
             r = evaluate(args.scenario, args.trials, "local", args.jobs, Path(tmp) / cluster,
-                         cluster=cluster)
+                         stream="tuning", cluster=cluster)
             out[cluster] = {"wall_time_s": r["eval_wall_time_s"],
                             "trials_per_minute": r["trials_per_minute"],
                             "success_rate": r["overall"]["rate"]}

@@ -34,11 +34,11 @@ def _trials(folder: Path) -> list[dict]:
 def test_ray_trials_match_the_local_pool(tmp_path: Path) -> None:
     """`polybot eval --cluster ray` (a local Ray of 2 CPUs) gives the local pool's trials."""
     pytest.importorskip("ray", reason="Ray is not installed (pip install 'polybot[cluster]')")
-    local = run_polybot("eval", QUICK, "--trials", "3", "--jobs", "2", "--out",
-                        str(tmp_path / "local"), timeout=300)
+    local = run_polybot("eval", QUICK, "--trials", "3", "--jobs", "2", "--stream", "tuning",
+                        "--out", str(tmp_path / "local"), timeout=300)
     assert local.returncode == 0, local.stderr
-    on_ray = run_polybot("eval", QUICK, "--trials", "3", "--jobs", "2", "--cluster", "ray",
-                         "--out", str(tmp_path / "ray"), timeout=300)
+    on_ray = run_polybot("eval", QUICK, "--trials", "3", "--jobs", "2", "--stream", "tuning",
+                         "--cluster", "ray", "--out", str(tmp_path / "ray"), timeout=300)
     assert on_ray.returncode == 0, on_ray.stderr
     a, b = _trials(tmp_path / "local"), _trials(tmp_path / "ray")
     assert [s["trial"] for s in b] == [0, 1, 2] and len({s["seed"] for s in b}) == 3
@@ -59,9 +59,10 @@ def test_cluster_ray_without_ray_is_one_line_and_exit_2(tmp_path: Path) -> None:
 
     env = dict(os.environ, PYTHONPATH=f"{hide}{os.pathsep}{ROOT}")
     done = subprocess.run([sys.executable, "-m", "deploy.cli", "eval", QUICK, "--trials", "1",
+                           "--stream", "tuning",
                            "--cluster", "ray", "--out", str(tmp_path / "e")], cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2
     assert done.stderr.strip().count("\n") == 0 and "pip install 'polybot[cluster]'" in done.stderr
-    bad = run_polybot("eval", QUICK, "--trials", "1", "--address", "auto")
+    bad = run_polybot("eval", QUICK, "--trials", "1", "--stream", "tuning", "--address", "auto")
     assert bad.returncode == 2 and "--address is for --cluster ray" in bad.stderr
