@@ -13,9 +13,11 @@ Every robot-bus key names its sender, as a CAN identifier does
 control can let each identity publish only its own keys, and receivers drop
 a message whose header claims another sender than its key.
 
-Every robot-bus topic carries a :class:`CanLayout`: how its fields would pack
-into one classic CAN frame (29-bit identifier, 8 data bytes). The CAN backend
-packs by these layouts; tests check that each fits.
+Every robot-bus topic carries a :class:`CanLayout`: how its fields pack
+into one classic CAN frame (29-bit identifier, 8 data bytes). The CAN
+protocol (``bus/can/``: identifier layout, frame codec, DBC) is generated
+from these layouts; tests check that each fits and that the checked-in DBC
+follows them.
 """
 
 from __future__ import annotations
@@ -45,26 +47,35 @@ class Plane(str, Enum):
     HW = "hw"
     SIM = "sim"
     TRUTH = "truth"
+    CAN = "can"       # raw frames of the robot bus, as one CAN controller saw them (logs only)
 
 
 @dataclass(frozen=True)
 class CanField:
-    """One field packed into a CAN frame: ``bits`` wide, ``lsb`` units per count."""
+    """One field packed into a CAN frame: ``bits`` wide, ``lsb`` units per count.
+
+    ``limit`` is the largest value a receiver accepts (a frame beyond it is
+    counted and dropped); None: the field's whole range, or for an enum
+    field its largest defined value.
+    """
 
     name: str
     bits: int
     lsb: float = 1.0
     signed: bool = False
+    limit: float | None = None
 
 
 @dataclass(frozen=True)
 class CanLayout:
     """How a robot-bus message maps onto one classic CAN frame.
 
-    ``id_fields`` travel in the 29-bit extended identifier (8-bit topic code,
-    8-bit source, 8-bit destination or 0 for broadcast); ``data`` fields pack
-    little-endian into at most 64 bits. The header's ``stamp_ns`` is not sent:
-    a CAN receiver stamps frames on arrival.
+    ``code`` is the topic's priority in CAN arbitration (the lowest wins;
+    ``bus/can/identifier.py`` lays out the 29-bit identifier: code, source,
+    destination). ``id_fields`` travel in the identifier (``src``, and the
+    destination module for commands); ``data`` fields pack little-endian
+    into at most 64 bits. The header's ``stamp_ns`` is not sent: a CAN
+    receiver stamps frames on arrival.
     """
 
     code: int
@@ -72,6 +83,8 @@ class CanLayout:
     data: tuple[CanField, ...]
     repeated: CanField | None = None   # a repeated field, streamed ``per_frame`` items a frame
     per_frame: int = 0
+    per_fd_frame: int = 0              # items in one CAN FD frame (64 data bytes)
+    items_per: tuple[str, int] = ("", 0)   # items = that data field's value x this factor
 
     @property
     def data_bits(self) -> int:
@@ -181,18 +194,18 @@ def _truth_finite(msg: Message) -> str | None:
 JOINT_STATE = Topic(
     "joint_state", Plane.BUS, "joint_state/{src}", pb.JointState,
     _finite("angle_rad", "velocity_rad_s", "target_rad"),
-    CanLayout(0x10, ("src",), (
+    CanLayout(0x48, ("src",), (     # state: after commands and elections
         CanField("angle_rad", 16, 1e-4, True),       # +-3.27 rad at 0.1 mrad
         CanField("velocity_rad_s", 16, 1e-3, True),  # +-32 rad/s
         CanField("target_rad", 16, 1e-4, True),
-        CanField("flags", 8),
+        CanField("flags", 8, limit=7),               # JointFlags bits
         CanField("seq", 8),
     )),
 )
 JOINT_COMMAND = Topic(
     "joint_cmd", Plane.BUS, "joint_cmd/{src}/{module}", pb.JointCommand,
     _all(_finite("angle_rad", "max_speed_rad_s"), _angle_within_turn),
-    CanLayout(0x20, ("src", "target_module"), (
+    CanLayout(0x14, ("src", "target_module"), (   # a command: wins over all but sync and latches
         CanField("epoch", 16),
         CanField("angle_rad", 16, 1e-4, True),
         CanField("max_speed_rad_s", 16, 1e-3),
@@ -201,7 +214,7 @@ JOINT_COMMAND = Topic(
 )
 MISSION = Topic(
     "mission", Plane.BUS, "mission/{src}", pb.MissionStatus, _finite("value", "limit"),
-    CanLayout(0x08, ("src",), (
+    CanLayout(0x30, ("src",), (
         CanField("epoch", 12),
         CanField("state", 2),
         CanField("phase", 3),
@@ -213,7 +226,7 @@ MISSION = Topic(
 )
 PHASE = Topic(
     "phase", Plane.BUS, "phase/{src}", pb.PhaseReport, _finite("value", "limit"),
-    CanLayout(0x0A, ("src",), (
+    CanLayout(0x34, ("src",), (
         CanField("epoch", 8),
         CanField("phase", 3),
         CanField("event", 2),
@@ -227,7 +240,7 @@ PHASE = Topic(
 )
 ELECTION = Topic(
     "election", Plane.BUS, "election/{src}", pb.Election, None,
-    CanLayout(0x02, ("src",), (     # the highest priority after none
+    CanLayout(0x20, ("src",), (     # elections: after commands, before everything else
         CanField("epoch", 16),
         CanField("leader", 8),
         CanField("live_count", 8),
@@ -236,9 +249,9 @@ ELECTION = Topic(
 )
 SLOT_ASSIGN = Topic(
     "slot_assign", Plane.BUS, "slot_assign/{src}/{module}", pb.SlotAssign, None,
-    CanLayout(0x30, ("src", "target_module"), (
+    CanLayout(0x2C, ("src", "target_module"), (
         CanField("epoch", 16),
-        CanField("face", 8),
+        CanField("face", 8, limit=1),
         CanField("slot", 8),
         CanField("n_slots", 8),
         CanField("slot_us", 16),   # up to 65 ms
@@ -247,7 +260,7 @@ SLOT_ASSIGN = Topic(
 )
 SLOT_SYNC = Topic(
     "slot_sync", Plane.BUS, "slot_sync/{src}", pb.SlotSync, None,
-    CanLayout(0x04, ("src",), (     # high priority: a low code wins CAN arbitration
+    CanLayout(0x04, ("src",), (     # the time reference: first on the bus, so its stamp is its send time
         CanField("epoch", 16),
         CanField("phase_us", 32),
         CanField("seq", 16),
@@ -255,30 +268,31 @@ SLOT_SYNC = Topic(
 )
 IR_SAMPLES = Topic(
     "ir", Plane.BUS, "ir/{src}", pb.IrSampleSet, None,
-    CanLayout(0x40, ("src",), (
+    CanLayout(0x60, ("src",), (     # bulk data: the lowest priority
         CanField("frame", 3),       # index of this frame in the message
         CanField("face", 1),
         CanField("slot", 4),
         CanField("cycle", 4),       # wraps; enough to pair the two plates' sets
-        CanField("n_detectors", 3),
+        CanField("n_detectors", 3, limit=4),
         CanField("overlap", 1),
-    ), repeated=CanField("values", 12), per_frame=4),   # 16 values: 4 frames
+    ), repeated=CanField("values", 12), per_frame=4,    # 16 values: 4 frames
+        per_fd_frame=16, items_per=("n_detectors", 4)),  # CAN FD: one frame; 4 emitters
 )
 LATCH_COMMAND = Topic(
     "latch_cmd", Plane.BUS, "latch_cmd/{src}/{module}", pb.LatchCommand, None,
-    CanLayout(0x28, ("src", "target_module"), (
+    CanLayout(0x10, ("src", "target_module"), (   # safety first: latches win arbitration
         CanField("epoch", 16),
-        CanField("face", 8),
+        CanField("face", 8, limit=1),
         CanField("action", 8),
         CanField("seq", 16),
     )),
 )
 LATCH_REPORT = Topic(
     "latch", Plane.BUS, "latch/{src}", pb.LatchReport, _finite("temperature_c"),
-    CanLayout(0x18, ("src",), (
-        CanField("face", 8),
+    CanLayout(0x40, ("src",), (
+        CanField("face", 8, limit=1),
         CanField("state", 8),
-        CanField("engaged", 8),
+        CanField("engaged", 8, limit=1),
         CanField("temperature_c", 16, 0.01, True),
         CanField("seq", 8),
     )),
@@ -286,23 +300,23 @@ LATCH_REPORT = Topic(
 FACE_CONTACT = Topic(
     "contact", Plane.BUS, "contact/{src}", pb.FaceContact, None,
     CanLayout(0x50, ("src",), (
-        CanField("face", 8),
+        CanField("face", 8, limit=1),
         CanField("peer_module", 8),
-        CanField("peer_face", 8),
-        CanField("orientation", 8),
+        CanField("peer_face", 8, limit=1),
+        CanField("orientation", 8, limit=3),
         CanField("seq", 8),
     )),
 )
 TOPOLOGY = Topic(
     "topology", Plane.BUS, "topology/{src}", pb.TopologyChange, None,
-    CanLayout(0x0C, ("src",), (
+    CanLayout(0x38, ("src",), (
         CanField("epoch", 16),
         CanField("module_a", 8),
         CanField("face_a", 1),
         CanField("module_b", 8),
         CanField("face_b", 1),
         CanField("orientation", 2),
-        CanField("joined", 4),
+        CanField("joined", 4, limit=1),
         CanField("seq", 16),
     )),
 )
@@ -313,11 +327,14 @@ DRIVE = Topic(
 )
 SIM_STATUS = Topic("sim_status", Plane.SIM, "status", pb.SimStatus)
 SIM_CONTROL = Topic("sim_control", Plane.SIM, "control", pb.SimControl)
+CAN_TICK = Topic("can_tick", Plane.SIM, "can_tick", pb.CanTick)
 TRUTH = Topic("truth", Plane.TRUTH, "state", pb.Truth, _truth_finite)
+CAN_FRAME = Topic("can_frame", Plane.CAN, "frames", pb.CanFrame)
 
 TOPICS: tuple[Topic, ...] = (
     JOINT_STATE, JOINT_COMMAND, MISSION, PHASE, ELECTION, SLOT_ASSIGN, SLOT_SYNC, IR_SAMPLES,
-    LATCH_COMMAND, LATCH_REPORT, FACE_CONTACT, TOPOLOGY, SENSE, DRIVE, SIM_STATUS, SIM_CONTROL, TRUTH,
+    LATCH_COMMAND, LATCH_REPORT, FACE_CONTACT, TOPOLOGY, SENSE, DRIVE, SIM_STATUS, SIM_CONTROL,
+    CAN_TICK, TRUTH, CAN_FRAME,
 )
 
 

@@ -1,4 +1,4 @@
-"""What every child process of a run shares: Zenoh arguments, signals, parent watch.
+"""What every child process of a run shares: transport arguments, signals, parent watch.
 
 It lives in bus/ so that the processes of every part (modules, physics, the
 recorder) can use it without importing deploy/ from below.
@@ -10,6 +10,8 @@ import argparse
 import os
 import signal
 import threading
+from collections.abc import Callable
+from pathlib import Path
 
 from bus.node import Node
 from bus.transport import Transport, open_transport
@@ -17,6 +19,7 @@ from bus.errors import TransportError
 from bus.zenoh_config import MODES, TlsFiles, ZenohSettings
 
 PARENT_POLL_S = 0.5
+ROBOT_BUSES = ("zenoh", "can")
 
 
 def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
@@ -29,6 +32,14 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
                    help="mutual TLS: the CA certificate (with --zenoh-tls-cert and -key)")
     g.add_argument("--zenoh-tls-cert", default=None, metavar="PEM")
     g.add_argument("--zenoh-tls-key", default=None, metavar="PEM")
+    g = parser.add_argument_group("robot bus")
+    g.add_argument("--robot-bus", choices=ROBOT_BUSES, default="zenoh",
+                   help="can: the robot bus on a CAN bus, everything else on Zenoh")
+    g.add_argument("--can-report", type=Path, default=None, metavar="FILE",
+                   help="write what this process's CAN controller saw here at exit (JSON)")
+    from bus.can.settings import add_can_args
+
+    add_can_args(parser)
 
 
 def settings_from_args(args: argparse.Namespace) -> ZenohSettings:
@@ -42,8 +53,26 @@ def settings_from_args(args: argparse.Namespace) -> ZenohSettings:
                          tls=tls)
 
 
-def open_child_transport(args: argparse.Namespace) -> Transport:
-    return open_transport("zenoh", settings=settings_from_args(args))
+def open_child_transport(args: argparse.Namespace, robot: str = "", *, lockstep: bool = True,
+                         name: str = "", clock: Callable[[], int] | None = None) -> Transport:
+    """Zenoh, with the robot bus moved onto CAN when ``--robot-bus can``."""
+    zenoh = open_transport("zenoh", settings=settings_from_args(args))
+    if args.robot_bus != "can":
+        return zenoh
+    from bus.can.routing import robot_bus_on_can
+    from bus.can.settings import settings_from_args as can_settings
+
+    return robot_bus_on_can(zenoh, robot, can_settings(args), lockstep=lockstep,
+                            name=name or "can", clock=clock)
+
+
+def write_can_report(transport: Transport, args: argparse.Namespace) -> None:
+    """At exit: what this process's CAN controller saw, for the run's summary."""
+    from bus.can.routing import RobotBusOnCan
+
+    if args.can_report is not None and isinstance(transport, RobotBusOnCan):
+        args.can_report.parent.mkdir(parents=True, exist_ok=True)
+        args.can_report.write_text(transport.can.report().to_json())
 
 
 def exit_on_signals() -> threading.Event:

@@ -191,21 +191,29 @@ def inspect_log(path: str | Path) -> LogInfo:
 # ------------------------------------------------------------------ process
 def main(argv: list[str] | None = None) -> int:
     """``python -m bus.recorder``: the recorder as its own process."""
-    from bus.child import add_zenoh_args, exit_on_signals, open_child_transport, watch_parent
+    from bus.can.clock import FollowingClock
+    from bus.catalogue import TRUTH
+    from bus.child import (add_zenoh_args, exit_on_signals, open_child_transport, watch_parent,
+                              write_can_report)
 
     parser = argparse.ArgumentParser(prog="polybot-recorder", description=main.__doc__)
     parser.add_argument("--robot", required=True)
     parser.add_argument("--out", required=True, type=Path)
+    parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+                        help="how the run is paced (for the robot bus on CAN)")
     add_zenoh_args(parser)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     stop = exit_on_signals()
+    clock = FollowingClock()
     try:
-        transport = open_child_transport(args)
+        transport = open_child_transport(args, args.robot, lockstep=args.mode == "lockstep",
+                                         name="recorder", clock=clock)
     except PolybotError as err:
         print(f"polybot-recorder: {err}", file=sys.stderr)
         return 2
     node = Node(transport, args.robot, 0, inline=True, name="recorder")
+    node.subscribe(TRUTH, lambda truth, key: clock.mark(truth.header.stamp_ns))
     recorder = RecorderRuntime(node, args.out)
     try:
         gone = watch_parent(node, liveliness_key(args.robot, "supervisor", "*"))
@@ -216,6 +224,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         node.close()       # no more callbacks after this
         recorder.close()
+        write_can_report(transport, args)
     total = sum(recorder.log.counts.values())
     log.info("wrote %d messages on %d channels to %s", total, len(recorder.log.counts), args.out)
     return 0

@@ -67,6 +67,13 @@ class Transport(ABC):
     def close(self) -> None:
         """Undeclare everything and release the transport. Idempotent."""
 
+    def frames_sent(self) -> int:
+        """Frames this participant put on a framed robot bus (CAN) so far; 0 if none frames it.
+
+        Lockstep over CAN counts them (``bus/can/lockstep.py``).
+        """
+        return 0
+
     def __enter__(self) -> Transport:
         return self
 
@@ -77,6 +84,7 @@ class Transport(ABC):
 _BACKENDS: dict[str, str] = {
     "local": "bus.backends.local:LocalTransport",
     "zenoh": "bus.backends.zenoh:ZenohTransport",
+    "can": "bus.backends.can:CanTransport",
 }
 
 
@@ -124,4 +132,21 @@ def _match(pattern: list[str], chunks: list[str]) -> bool:
         return False
     if head == "*" or head == chunks[0]:
         return _match(rest, chunks[1:])
+    return False
+
+
+def keyexprs_intersect(a: str, b: str) -> bool:
+    """Whether some concrete key matches both key expressions."""
+    return _meet(a.split("/"), b.split("/"))
+
+
+def _meet(a: list[str], b: list[str]) -> bool:
+    if not a or not b:
+        return all(x == "**" for x in a + b)
+    if a[0] == "**":
+        return _meet(a[1:], b) or _meet(a, b[1:])
+    if b[0] == "**":
+        return _meet(a, b[1:]) or _meet(a[1:], b)
+    if a[0] == "*" or b[0] == "*" or a[0] == b[0]:
+        return _meet(a[1:], b[1:])
     return False

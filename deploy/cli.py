@@ -17,7 +17,8 @@ from bus.errors import PolybotError, RunError
 from deploy.progress import Progress
 from physics.trial import STREAMS, check_stream
 
-TRANSPORTS = ("local", "zenoh")
+TRANSPORTS = ("local", "zenoh", "can")
+EVAL_TRANSPORTS = ("local", "zenoh")
 MODES = ("lockstep", "realtime")
 
 
@@ -55,7 +56,9 @@ def _parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run a scenario; writes DIR/summary.json and DIR/log.mcap")
     run.add_argument("scenario", help="scenario file (TOML), e.g. scenarios/g2_grow_arm.toml")
     run.add_argument("--transport", choices=TRANSPORTS, default="zenoh",
-                     help="zenoh: one OS process per part; local: everything in this process")
+                     help="zenoh: one OS process per part; can: the same, the robot bus on CAN "
+                          "(docs/can.md); local: everything in this process (with --can-interface: "
+                          "its robot bus on CAN too)")
     run.add_argument("--mode", choices=MODES, default="lockstep",
                      help="lockstep: reproducible, as fast as possible; realtime: wall-clock paced")
     run.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
@@ -65,6 +68,12 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--hosts", type=Path, default=None, metavar="HOSTS.toml",
                      help="run across machines: which process runs on which host "
                      "(docs/hosts.md); default: all on this host")
+    from bus.can.settings import add_can_args
+
+    add_can_args(run)
+    run.add_argument("--can-modules", default="", metavar="IDS",
+                     help="--transport zenoh --mode realtime: only these modules (e.g. 3 or 3,5) "
+                          "on a CAN bus, bridged to the rest on Zenoh (hardware in the loop)")
 
     curve = sub.add_parser("ir-curve", help="IR intensity against distance and angle (PNG, CSV), "
                            "the analogue of the paper's Fig. 11")
@@ -78,7 +87,7 @@ def _parser() -> argparse.ArgumentParser:
                         "with 95%% intervals, end errors per phase, failures; DIR/eval.json and plots")
     ev.add_argument("scenario", help="scenario file (TOML); its [eval] table sets the spreads")
     ev.add_argument("--trials", type=int, default=20)
-    ev.add_argument("--transport", choices=TRANSPORTS, default="local",
+    ev.add_argument("--transport", choices=EVAL_TRANSPORTS, default="local",
                     help="local: each trial in one process (fast); zenoh: one process per part")
     ev.add_argument("--jobs", type=int, default=None,
                     help="trials run at once (default: the number of CPUs)")
@@ -121,6 +130,10 @@ def _parser() -> argparse.ArgumentParser:
 
     add_parsers(sub)
 
+    from deploy.can_cli import add_can_parser
+
+    add_can_parser(sub)
+
     insp = sub.add_parser("inspect", help="list a log's channels, message counts and time span")
     insp.add_argument("log", type=Path, help="a log.mcap, or a run folder holding one")
     return p
@@ -131,18 +144,21 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     if args.seed is not None and args.seed < 0:
         raise PolybotError(f"--seed {args.seed}: seeds are >= 0; pass a non-negative seed")
+    can = _can_settings(args)
     scenario = load_scenario(args.scenario).with_seed(args.seed)
     out = out_dir(args.out or Path("runs") / f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}")
     progress = Progress(enabled=not args.quiet)
     banner = (f"polybot: {scenario.name} ({scenario.generation.name}, "
-              f"{len(scenario.module_ids)} modules) over {args.transport}, {args.mode}, "
-              f"seed {scenario.seed}")
+              f"{len(scenario.module_ids)} modules) over {args.transport}"
+              f"{', robot bus on CAN' if can and args.transport == 'local' else ''}, "
+              f"{args.mode}, seed {scenario.seed}")
     manifest = None
     if args.hosts is not None:
         from deploy.hosts.manifest import load_manifest
 
-        if args.transport != "zenoh":
-            raise PolybotError("--hosts runs over Zenoh; leave out --transport local")
+        if args.transport != "zenoh" or can is not None:
+            raise PolybotError("--hosts runs over Zenoh; leave out --transport local/can and "
+                               "the --can-* flags (a CAN run stays on one host for now)")
         manifest = load_manifest(args.hosts)
         banner += f", on {len(manifest.hosts)} hosts ({args.hosts})"
     if args.transport == "local":
@@ -150,12 +166,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
         progress.say(banner)
 
-        result = run_local(scenario, args.mode, out, progress)
+        result = run_local(scenario, args.mode, out, progress, can=can)
     else:
         from deploy.launcher import run_zenoh
 
         result = run_zenoh(scenario, args.mode, out, progress, scenario_path=args.scenario,
-                           manifest=manifest, banner=banner)
+                           manifest=manifest, banner=banner, can=can,
+                           can_modules=_module_list(args.can_modules))
     _print_result(result.summary)
     extra = ""
     if result.summary.get("phases"):
@@ -165,6 +182,35 @@ def _cmd_run(args: argparse.Namespace) -> int:
         extra = ", distance.png"
     print(f"run folder: {out}  (summary.json, log.mcap{extra}, logs/)")
     return result.exit_status
+
+
+def _module_list(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise PolybotError(f"--can-modules {text}: write module ids, e.g. 3 or 3,5") from None
+
+
+def _can_settings(args: argparse.Namespace):
+    """The robot bus's CAN settings, or None when it is not on CAN."""
+    from bus.can.settings import settings_from_args
+
+    flags = args.can_interface or args.can_channel or args.can_fd or args.can_data_bitrate
+    if args.can_modules:
+        if args.transport != "zenoh":
+            raise PolybotError("--can-modules bridges CAN to Zenoh: use it with --transport zenoh")
+        return settings_from_args(args)
+    if args.transport == "zenoh":
+        if flags:
+            raise PolybotError("--can-* flags put the robot bus on CAN: add --transport can "
+                               "(or --transport local)")
+        return None
+    if args.transport == "local" and args.can_interface is None:
+        if flags:
+            raise PolybotError("--transport local puts the robot bus on CAN only with "
+                               "--can-interface (e.g. virtual or emulated)")
+        return None
+    return settings_from_args(args)
 
 
 def _print_result(s: dict) -> None:
@@ -191,6 +237,12 @@ def _print_result(s: dict) -> None:
         print("checks (ground truth; bounds in physics/bounds.py):")
         for c in s["checks"]:
             print(f"  {'ok  ' if c['ok'] else 'FAIL'} {c['name']:<13} {c['detail']}")
+    if s.get("can"):
+        c = s["can"]
+        print(f"CAN {c['interface']} at {c['bitrate']} bit/s: {c['frames']} frames, "
+              f"{c['frames_per_s']:.0f} frames/s, bus load {100 * c['load']['mean']:.1f} % mean, "
+              f"{100 * c['load']['peak_100ms']:.1f} % peak (100 ms); {c['error_frames']} error "
+              f"frames" + (f", bus-off: {', '.join(c['bus_off'])}" if c["bus_off"] else ""))
     verdict = "SUCCESS" if s["success"] else f"FAILED: {s['failure']}"
     print(f"{verdict} | sim {s['sim_time_s']:.2f} s in {s['wall_time_s']:.2f} s wall "
           f"({s['real_time_factor']:.1f}x real time), mission {s['mission']['state']}")
@@ -349,6 +401,10 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_render(args)
         if args.command == "paper":
             return _cmd_paper(args)
+        if args.command == "can":
+            from deploy.can_cli import run_can_command
+
+            return run_can_command(args)
         if args.command in ("agent", "certs", "module", "physics", "record"):
             from deploy.hosts import commands
 

@@ -21,9 +21,11 @@ import uuid
 from pathlib import Path
 from typing import Protocol
 
-from bus.errors import RunError
+from bus.can.settings import CanSettings
+from bus.errors import PolybotError, RunError
 from bus.node import Node
-from bus.transport import open_transport
+from bus.transport import Transport, open_transport
+from bus.zenoh_config import ZenohSettings
 from deploy import processes
 from deploy.hosts.manifest import Manifest
 from deploy.hosts.placement import place, process_specs
@@ -54,6 +56,39 @@ class Supervised(Protocol):
     def tail(self, lines: int = 5) -> str: ...
 
 
+def _wait_ready(child: processes.Child, port: int | None, timeout_s: float = 15.0) -> None:
+    """A CAN server listens on its port; a bridge has said it is bridging."""
+    if port is not None:
+        from deploy.can_run import wait_listening
+
+        wait_listening(port, lambda: child.poll() is None)
+        return
+    deadline = time.monotonic() + timeout_s
+    while "bridging robot" not in child.log_path.read_text(errors="replace"):
+        if child.poll() is not None or time.monotonic() > deadline:
+            raise RunError(f"{child.label} did not start. Its last output:\n{child.tail()}")
+        time.sleep(POLL_S)
+
+
+def _can_summary(summary: dict, plan: object, bus: CanSettings, transport: Transport,
+                 out_dir: Path, can_modules: tuple[int, ...]) -> None:
+    """``summary.json``'s ``can``: the bus as the supervisor (or the bridge) saw it."""
+    from bus.can.routing import RobotBusOnCan
+    from deploy.can_run import can_summary, read_reports
+
+    reports = read_reports(out_dir / "can")
+    if can_modules:
+        summary["robot_bus"] = f"zenoh, modules {list(can_modules)} on CAN through a bridge"
+        seen = next((r for r in reports if r.participant == "bridge"), None)
+        reports = [r for r in reports if r.participant != "bridge"]
+    else:
+        summary["robot_bus"] = "can"
+        assert isinstance(transport, RobotBusOnCan)
+        seen = transport.can.report(int(summary["sim_time_s"] * 1e9))
+    if seen is not None:
+        summary["can"] = can_summary(plan, bus, seen, reports, summary["sim_time_s"])
+
+
 def _ended(c: Supervised) -> str:
     if isinstance(c, RemoteChild) and c.lost:
         return f"{c.label} (pid {c.pid}) was lost with its host"
@@ -71,16 +106,62 @@ def _stop_all(children: list[Supervised], hub: Hub, grace_s: float) -> None:
         t.join()
 
 
+def _supervisor_transport(client: ZenohSettings, scenario: Scenario, lockstep: bool,
+                          can: CanSettings | None) -> Transport:
+    """A Zenoh client like everyone else's, the robot bus on CAN when asked."""
+    zenoh = open_transport("zenoh", settings=client)
+    if can is None:
+        return zenoh
+    from bus.can.clock import FollowingClock
+    from bus.can.routing import robot_bus_on_can
+    from bus.catalogue import TRUTH
+
+    clock = FollowingClock()
+    transport = robot_bus_on_can(zenoh, scenario.robot, can, lockstep=lockstep,
+                                 name="supervisor", clock=clock)
+    transport.subscribe(TRUTH.key(scenario.robot),
+                        lambda key, payload: clock.mark(TRUTH.message.FromString(payload)
+                                                        .header.stamp_ns))
+    return transport
+
+
 def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress | None = None,
               scenario_path: str | None = None, record: bool = True,
-              manifest: Manifest | None = None, banner: str = "") -> RunResult:
+              manifest: Manifest | None = None, banner: str = "",
+              can: CanSettings | None = None, can_modules: tuple[int, ...] = ()) -> RunResult:
     """Run ``scenario`` as one process per part, placed by ``manifest`` (None: all here).
 
     ``banner`` is said once the input has passed every check (bad input is one line).
+    With ``can`` the robot bus goes on that CAN bus (``deploy/can_run.py``);
+    ``can_modules`` (realtime only) puts just those modules on it, bridged to
+    the others on Zenoh, as a real board would join (hardware in the loop).
     """
     progress = progress or Progress(enabled=False)
+    specs = process_specs(scenario, mode, record, scenario_path)
+    plan = bus = None
+    first: list[processes.ProcessSpec] = []     # started before the rest, in this order
+    if can_modules:
+        missing = sorted(set(can_modules) - set(scenario.module_ids))
+        if missing or mode != "realtime":
+            raise PolybotError(f"--can-modules {list(can_modules)}: "
+                               + (f"no module {missing} in the scenario" if missing else
+                                  "a bridged bus runs in realtime only; add --mode realtime"))
+        can = can or CanSettings()
+    if can is not None:
+        from deploy import can_run
+
+        if manifest is not None:
+            raise PolybotError("the robot bus on CAN runs on one host for now; leave out --hosts")
+        plan = can_run.plan_bus(can, multiprocess=True)
+        bus = plan.settings
+        if plan.server_interface is not None:
+            server, bus = can_run.server_spec(plan, scenario.robot)
+            first.append(server)
+        specs = can_run.with_can(specs, bus, mode, can_modules)
+        if can_modules:
+            first.append(can_run.bridge_spec(scenario.robot, bus))
     # Bad input ends here, before any process starts: placement, certificates, hosts.
-    placement = place(process_specs(scenario, mode, record, scenario_path), manifest)
+    placement = place(specs, manifest)
     run_id = f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}-{uuid.uuid4().hex[:6]}"
     hub = Hub.open(scenario.robot, placement, manifest, run_id)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -89,10 +170,18 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
     here = manifest.supervisor if manifest is not None else ""
     # The supervisor joins as a client like everyone else: all it hears then
     # comes over one FIFO link, in causal order (docs/architecture.md, Time).
+    started: list[processes.Child] = []
     try:
-        node = Node(open_transport("zenoh", settings=hub.client("supervisor")), scenario.robot, 0,
-                    inline=True, name="supervisor")
-    except Exception:
+        for spec in first:      # the CAN server, then the bridge: up before anyone talks
+            child = processes.start(spec, out_dir, hub.client(spec.identity), here)
+            started.append(child)
+            _wait_ready(child, int(spec.args[1]) if spec.role == "can-server" else None)
+        sup_can = None if can_modules else bus
+        node = Node(_supervisor_transport(hub.client("supervisor"), scenario,
+                                          mode == "lockstep", sup_can),
+                    scenario.robot, 0, inline=True, name="supervisor")
+    except BaseException:
+        processes.stop(started, 0.0)
         hub.close()
         raise
     supervisor = Supervisor(node, scenario, progress)
@@ -103,7 +192,7 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
     if in_main:
         signal.signal(signal.SIGINT, lambda s, f: interrupted.set())
 
-    children: list[Supervised] = []
+    children: list[Supervised] = list(started)
     failure = ""
     fetch_failed: list[str] = []
     wall0 = time.monotonic()
@@ -118,8 +207,9 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
         physics = next(c for c in children if c.role == "physics")
         where = "" if manifest is None else f" on {len(placement.hosts)} hosts"
         progress.say(f"started {len(children)} processes{where}: physics (pid {physics.pid}), "
-                     f"{len(scenario.module_ids)} modules{', recorder' if record else ''}; "
-                     f"router at {hub.local}")
+                     f"{len(scenario.module_ids)} modules{', recorder' if record else ''}"
+                     f"{''.join(', ' + c.role for c in started)}; router at {hub.local}"
+                     + (f"; robot bus on CAN: {bus.describe()}" if bus else ""))
         stopping = False
         reported: list[Supervised] = []
         while physics.poll() is None:
@@ -158,7 +248,8 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
             failure = _ended(physics)
             progress.say(f"{failure}. Its last output:\n{physics.tail()}")
     finally:
-        _stop_all(children, hub, GRACE_S)
+        servers = [c for c in children if c.role == "can-server"]
+        _stop_all([c for c in children if c not in servers], hub, GRACE_S)
         for agent in hub.agents:
             fetch_failed += agent.fetch(out_dir)
         if in_main:
@@ -166,6 +257,7 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
         progress.done()
         node.close()
         hub.close()
+        processes.stop(servers, 0.0)     # last: the others close their buses on it first
     wall = time.monotonic() - wall0
     leaked = [c for c in children if c.poll() is None]
     if leaked:
@@ -174,8 +266,11 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
     infos = [ProcessInfo(c.role, c.module_id, c.pid,
                          None if isinstance(c, RemoteChild) and c.lost else c.returncode,
                          c.host or None) for c in children]
-    summary = build_summary(scenario, "zenoh", mode, wall, supervisor, evaluation, infos)
+    summary = build_summary(scenario, "zenoh" if can is None or can_modules else "can", mode,
+                            wall, supervisor, evaluation, infos)
     summary["router"] = hub.local
+    if plan is not None and bus is not None:
+        _can_summary(summary, plan, bus, node.transport, out_dir, can_modules)
     if manifest is not None:
         summary["hosts"] = {"manifest": str(manifest.path), "launcher": manifest.supervisor,
                             "secure": manifest.secure,

@@ -22,7 +22,7 @@ from typing import Any
 from bus.errors import PolybotError
 from bus.zenoh_config import ZenohSettings
 
-ROLES = ("recorder", "module", "physics")
+ROLES = ("recorder", "module", "physics", "can-server", "bridge")
 MODES = ("lockstep", "realtime")
 TERM_S = 1.0    # after SIGTERM, before SIGKILL
 
@@ -41,6 +41,11 @@ class ProcessSpec:
     stream: str | None = None    # the seed stream of ``trial`` (physics/trial.py)
     mode: str = "lockstep"
     expect_recorder: bool = False
+    # The robot bus on CAN (deploy/can_run.py): the --can-* arguments of its
+    # bus; the physics server's frame counts in lockstep; a CAN server's own.
+    robot_bus: tuple[str, ...] = ()
+    can_ticks: bool = False
+    args: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.role not in ROLES:
@@ -70,18 +75,30 @@ class ProcessSpec:
         """Its certificate's common name (``deploy/hosts/certs.py``)."""
         return self.name
 
+    @property
+    def uses_zenoh(self) -> bool:
+        return self.role != "can-server"
+
     def argv(self, run_dir: Path) -> list[str]:
         """``python -m`` arguments, without the Zenoh ones."""
+        can = (["--robot-bus", "can", "--can-report", str(run_dir / "can" / f"{self.name}.json"),
+                *self.robot_bus] if self.robot_bus else [])
         if self.role == "recorder":
-            return ["bus.recorder", "--robot", self.robot, "--out", str(run_dir / "log.mcap")]
+            return ["bus.recorder", "--robot", self.robot, "--out", str(run_dir / "log.mcap"),
+                    "--mode", self.mode, *can]
         if self.role == "module":
-            return ["modules.process", "--flash", str(run_dir / f"flash/{self.name}.json")]
+            return ["modules.process", "--flash", str(run_dir / f"flash/{self.name}.json"), *can]
+        if self.role == "can-server":
+            return ["bus.can.server", *self.args]
+        if self.role == "bridge":
+            return ["deploy.cli", "can", "bridge", "--robot", self.robot, *can]
         args = ["physics.process", str(run_dir / self.scenario_file), "--seed", str(self.seed)]
         if self.trial is not None:
             args += ["--trial", str(self.trial)]
         if self.stream is not None:
             args += ["--stream", self.stream]
         args += ["--mode", self.mode, "--expect-supervisor"]
+        args += ["--can-ticks"] if self.can_ticks else []
         return args + (["--expect-recorder"] if self.expect_recorder else [])
 
     def to_json(self) -> dict[str, Any]:
@@ -90,7 +107,7 @@ class ProcessSpec:
     @classmethod
     def from_json(cls, raw: dict[str, Any]) -> ProcessSpec:
         try:
-            return cls(**raw)
+            return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()})
         except TypeError as err:
             raise PolybotError(f"not a process spec ({err})") from None
 
@@ -146,7 +163,8 @@ def start(spec: ProcessSpec, run_dir: Path, zenoh: ZenohSettings, host: str = ""
     log_path = logs / f"{spec.name}.log"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     with open(log_path, "wb") as log:
-        popen = subprocess.Popen([sys.executable, "-m", *spec.argv(run_dir), *zenoh.to_args()],
+        zenoh_args = zenoh.to_args() if spec.uses_zenoh else []
+        popen = subprocess.Popen([sys.executable, "-m", *spec.argv(run_dir), *zenoh_args],
                                  stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                  start_new_session=True, env=env)
     return Child(spec, popen, log_path, host)

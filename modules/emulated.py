@@ -100,6 +100,7 @@ class EmulatedSegment(SegmentHardware):
         self.latches = EmulatedLatches()
         self.link = EmulatedLink()
         self.tick = 0
+        self._frames_counted = 0
 
     def load(self, sense: pb.Sense) -> None:
         """Latch this tick's wires."""
@@ -115,13 +116,19 @@ class EmulatedSegment(SegmentHardware):
         self.link.incoming = [(m.face, bytes(m.payload), m.detector) for m in sense.ir_rx]
 
     def flush(self) -> None:
-        """Send the motor drive for this tick (last, after the module's bus traffic)."""
+        """Send the motor drive for this tick (last, after the module's bus traffic).
+
+        It also carries how many CAN frames the module's transceiver sent
+        during the tick, which lockstep over CAN counts on (bus/can/lockstep.py).
+        """
         j = self.joint
+        frames = self.node.transport.frames_sent()
+        bus_frames, self._frames_counted = frames - self._frames_counted, frames
         self.node.publish(DRIVE, pb.Drive(tick=self.tick, setpoint_rad=j.setpoint_rad,
                                           torque_limit_nm=j.torque_limit_nm,
                                           pulses=self.ir.pulses, samples=self.ir.requests,
                                           latches=[pb.LatchDrive(face=f, sma_current_a=i) for f, i
                                                    in sorted(self.latches.currents.items()) if i],
-                                          ir_tx=self.link.outgoing),
+                                          ir_tx=self.link.outgoing, bus_frames=bus_frames),
                           module=self.module_id)
         self.ir.pulses, self.ir.requests, self.link.outgoing = [], [], []

@@ -10,10 +10,12 @@ import sys
 import time
 from pathlib import Path
 
-from bus.catalogue import liveliness_key
+from bus.catalogue import SENSE, liveliness_key
 from bus.errors import PolybotError
+from bus.can.clock import FollowingClock
+from bus.child import (add_zenoh_args, exit_on_signals, open_child_transport, watch_parent,
+                       write_can_report)
 from bus.node import Node
-from bus.child import add_zenoh_args, exit_on_signals, open_child_transport, watch_parent
 from modules.config import ModuleConfig
 from modules.runtime import ModuleRuntime
 
@@ -31,8 +33,11 @@ def main(argv: list[str] | None = None) -> int:
               "let `polybot run` write it", file=sys.stderr)
         return 2
     stop = exit_on_signals()
+    fw = config.firmware
+    clock = FollowingClock()    # realtime CAN: frames stamped on arrival by sim time as sensed
     try:
-        transport = open_child_transport(args)
+        transport = open_child_transport(args, fw.robot, lockstep=fw.lockstep,
+                                         name=f"module {fw.module_id}", clock=clock)
     except PolybotError as err:
         print(f"polybot-module {config.firmware.module_id}: {err}", file=sys.stderr)
         return 2
@@ -40,6 +45,8 @@ def main(argv: list[str] | None = None) -> int:
                 name=f"module {config.firmware.module_id}")
     runtime: ModuleRuntime | None = None
     try:
+        node.subscribe(SENSE, lambda sense, key: clock.mark(sense.header.stamp_ns),
+                       SENSE.key(fw.robot, module=fw.module_id))
         runtime = ModuleRuntime(node, config)
         supervisor_gone = watch_parent(node, liveliness_key(config.firmware.robot, "supervisor", "*"))
         while not (runtime.finished or stop.is_set() or supervisor_gone.is_set()):
@@ -50,6 +57,7 @@ def main(argv: list[str] | None = None) -> int:
             pass
     finally:
         node.close()
+        write_can_report(transport, args)
     accepted = dict(runtime.firmware.accepted) if runtime else {}
     logging.getLogger("polybot.module").info(
         "module %d (pid %d) done after %d ticks; joint commands accepted by sender: %s; "

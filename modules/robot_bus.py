@@ -4,11 +4,14 @@ Like a CAN controller's receive FIFO read at the top of each control cycle,
 received messages wait in the port until the firmware's next tick. In
 lockstep a tick only takes messages stamped before it, sorted by (stamp,
 sender, sequence), so what the firmware sees does not depend on when the
-operating system happened to deliver them.
+operating system happened to deliver them. Over CAN every frame's stamp is
+its own start of frame on the bus (``bus/can/lockstep.py``), so that sort
+is the bus's arbitration order.
 """
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 
 from google.protobuf.message import Message
@@ -25,6 +28,7 @@ class RobotBusPort:
         self._rx_stamp = rx_stamp or (lambda bus_ns: bus_ns)
         self._listening: set[tuple[str, str | None]] = set()
         self._pending: list[tuple[int, int, int, Topic, Message]] = []
+        self._lock = threading.Lock()   # a CAN backend in realtime delivers on its own thread
 
     def listen(self, topic: Topic, keyexpr: str | None = None) -> None:
         """Start receiving ``topic`` (narrowed to ``keyexpr``) into this port; once per pair."""
@@ -35,15 +39,17 @@ class RobotBusPort:
 
     def _deliver(self, topic: Topic, msg: Message) -> None:
         h = msg.header
-        self._pending.append((h.stamp_ns, h.src, h.seq, topic, msg))
+        with self._lock:
+            self._pending.append((h.stamp_ns, h.src, h.seq, topic, msg))
 
     def receive(self, now_ns: int) -> list[tuple[Topic, Message]]:
         """Messages for this tick, in a deterministic order."""
-        if self.lockstep:
-            ready = [p for p in self._pending if p[0] < now_ns]
-            self._pending = [p for p in self._pending if p[0] >= now_ns]
-        else:
-            ready, self._pending = self._pending, []
+        with self._lock:
+            if self.lockstep:
+                ready = [p for p in self._pending if p[0] < now_ns]
+                self._pending = [p for p in self._pending if p[0] >= now_ns]
+            else:
+                ready, self._pending = self._pending, []
         ready.sort(key=lambda p: (p[0], p[1], p[3].name, p[2]))
         return [(p[3], p[4]) for p in ready]
 

@@ -28,6 +28,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--expect-recorder", action="store_true")
     parser.add_argument("--expect-supervisor", action="store_true",
                         help="lockstep: stay within settle_s of the supervisor's acknowledgements")
+    parser.add_argument("--can-ticks", action="store_true",
+                        help="lockstep with the robot bus on CAN: publish each tick's frame counts")
     add_zenoh_args(parser)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
@@ -42,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     node = Node(transport, scenario.robot, 0, inline=True, name="physics")
     try:
         server = PhysicsServer(node, scenario, args.mode, expect_recorder=args.expect_recorder,
-                               expect_supervisor=args.expect_supervisor)
+                               expect_supervisor=args.expect_supervisor, can_ticks=args.can_ticks)
 
         def on_signal(signum: int, frame: object) -> None:
             server.abort.set()

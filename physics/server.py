@@ -20,7 +20,7 @@ from collections.abc import Callable
 import mujoco
 import numpy as np
 
-from bus.catalogue import DRIVE, SENSE, SIM_CONTROL, SIM_STATUS, TRUTH, liveliness_key
+from bus.catalogue import CAN_TICK, DRIVE, SENSE, SIM_CONTROL, SIM_STATUS, TRUTH, liveliness_key
 from bus.errors import RunError
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
@@ -41,7 +41,7 @@ class PhysicsServer:
 
     def __init__(self, node: Node, scenario: Scenario, mode: str = "lockstep",
                  *, expect_recorder: bool = False, expect_supervisor: bool = False,
-                 barrier_timeout_s: float = 20.0,
+                 can_ticks: bool = False, barrier_timeout_s: float = 20.0,
                  start_timeout_s: float = 60.0) -> None:
         if mode not in MODES:
             raise RunError(f"unknown mode {mode!r}; use one of: {', '.join(MODES)}")
@@ -73,6 +73,9 @@ class PhysicsServer:
         self.expected = set(scenario.module_ids)
         self.expect_recorder = expect_recorder
         self.expect_supervisor = expect_supervisor
+        # Lockstep with the robot bus on CAN: say how many frames each module
+        # sent during each tick (bus/can/lockstep.py).
+        self.can_ticks = can_ticks and mode == "lockstep"
         # In lockstep the physics server runs at most `ack_lag` ticks ahead of
         # the supervisor's last ACK, so that a stop stamped `settle_s` after
         # the mission's end always arrives in time: the run then ends at the
@@ -191,6 +194,15 @@ class PhysicsServer:
                 latches=self.connectors.sense(module), ir_rx=self.ir_rx.pop(module, ()),
                 clock_offset_s=hw.clock_offset_s, clock_rate=1.0 + hw.clock_drift_ppm * 1e-6),
                 module=module)
+
+    def _publish_can_tick(self) -> None:
+        """The frames each module put on the CAN bus during this tick, once all drives are in."""
+        msg = pb.CanTick(tick=self.tick, offered_ns=self.tick * self.period_ns,
+                         sent=[pb.CanSent(module=m, frames=d.bus_frames)
+                               for m, d in sorted(self.drives.items()) if d.bus_frames])
+        self.node.stamp_ns = (self.tick + 1) * self.period_ns   # the horizon of its release
+        self.node.publish(CAN_TICK, msg)
+        self.node.stamp_ns = self.tick * self.period_ns
 
     def _apply_light(self) -> None:
         """This tick's emitter pulses and detector samples (only this tick's drives)."""
@@ -313,6 +325,8 @@ class PhysicsServer:
             self._publish_senses()
             if self.mode == "lockstep":
                 self._wait_barrier()
+                if self.can_ticks:
+                    self._publish_can_tick()
             else:
                 target = self.wall_start + (self.tick + 1) * self.period_ns / 1e9
                 delay = target - time.monotonic()

@@ -109,13 +109,34 @@ def settle(publisher: Transport, key: str, *inboxes: Inbox) -> None:
 
 
 # ------------------------------------------------------------------ fixture
-@pytest.fixture(params=["local", "zenoh"])
+@pytest.fixture(params=["local", "zenoh", "can"])
 def make(request: pytest.FixtureRequest) -> Iterator[Callable[[], Transport]]:
-    """A factory of connected transports of one backend; all closed at teardown."""
+    """A factory of connected transports of one backend; all closed at teardown.
+
+    ``can`` is the routed transport the processes of a CAN run use: its
+    robot bus on python-can's ``virtual`` bus, every other key (these tests'
+    ``test/...`` keys, tokens) on ``local``. The CAN backend itself carries
+    only typed robot-bus messages and no tokens, so its own back-to-back
+    class is ``tests/test_can_transport.py``.
+    """
     opened: list[Transport] = []
     backend = request.param
 
-    if backend == "local":
+    if backend == "can":
+        from bus.backends.local import LocalTransport
+        from bus.can.routing import robot_bus_on_can
+        from bus.can.settings import CanSettings
+
+        channel = f"test-{uuid.uuid4()}"
+
+        def factory() -> Transport:
+            transport = robot_bus_on_can(LocalTransport(channel=channel), "t",
+                                         CanSettings("virtual", channel), lockstep=False,
+                                         name=f"can{len(opened)}")
+            opened.append(transport)
+            return transport
+
+    elif backend == "local":
         from bus.backends.local import LocalTransport
 
         channel = f"test-{uuid.uuid4()}"
@@ -359,7 +380,7 @@ def test_unknown_backend_names_the_choices():
     assert "'nope'" in message
     for name in registered_backends():
         assert name in message
-    assert {"local", "zenoh"} <= set(registered_backends())
+    assert {"local", "zenoh", "can"} <= set(registered_backends())
 
 
 def test_open_transport_local_by_name():
