@@ -309,6 +309,9 @@ class TestBackToBack:
         assert watcher.seen(f"{p}/live/a", False) and watcher.seen(f"{p}/live/b", False)
 
     def test_publish_from_inside_a_callback_keeps_causal_order(self, make):
+        # On zenoh the first transport is the router; as in a run, every participant is a
+        # client of it (the causal-order rule of docs/architecture.md is about clients).
+        make()
         sender, responder, observer_host = make(), make(), make()
         p = prefix()
         ping, pong = f"{p}/ping", f"{p}/pong"
