@@ -31,6 +31,8 @@ bench: $(STAMP)
 	$(PY) bench/eval_cluster.py
 	$(PY) bench/mtls.py
 	$(PY) bench/hosts.py
+	$(PY) bench/replay_rate.py
+	$(PY) bench/rerun_time.py
 
 # The paper's results, reproduced: 100 trials of every shipped scenario (about half an hour).
 paper: $(STAMP)

@@ -6,6 +6,7 @@ Keys are namespaced by robot name and plane::
     polybot/<robot>/hw/...      hardware plane (module <-> physics server)
     polybot/<robot>/sim/...     sim control (supervisor <-> physics server)
     polybot/<robot>/truth/...   ground truth (physics server -> evaluation only)
+    polybot/<robot>/debug/...   what the coordinator decided and estimated (for people, not CAN)
     polybot/<robot>/live/...    liveliness tokens
 
 Every robot-bus key names its sender, as a CAN identifier does
@@ -48,6 +49,7 @@ class Plane(str, Enum):
     SIM = "sim"
     TRUTH = "truth"
     CAN = "can"       # raw frames of the robot bus, as one CAN controller saw them (logs only)
+    DEBUG = "debug"
 
 
 @dataclass(frozen=True)
@@ -330,11 +332,16 @@ SIM_CONTROL = Topic("sim_control", Plane.SIM, "control", pb.SimControl)
 CAN_TICK = Topic("can_tick", Plane.SIM, "can_tick", pb.CanTick)
 TRUTH = Topic("truth", Plane.TRUTH, "state", pb.Truth, _truth_finite)
 CAN_FRAME = Topic("can_frame", Plane.CAN, "frames", pb.CanFrame)
+SIM_CLOCK = Topic("sim_clock", Plane.SIM, "clock", pb.SimClock)
+TRUTH = Topic("truth", Plane.TRUTH, "state", pb.Truth, _truth_finite)
+COORDINATOR_DEBUG = Topic("coordinator_debug", Plane.DEBUG, "coordinator/{src}",
+                          pb.CoordinatorDebug)
+LIVELINESS_SEEN = Topic("liveliness_seen", Plane.DEBUG, "liveliness/{src}", pb.LivelinessChange)
 
 TOPICS: tuple[Topic, ...] = (
     JOINT_STATE, JOINT_COMMAND, MISSION, PHASE, ELECTION, SLOT_ASSIGN, SLOT_SYNC, IR_SAMPLES,
     LATCH_COMMAND, LATCH_REPORT, FACE_CONTACT, TOPOLOGY, SENSE, DRIVE, SIM_STATUS, SIM_CONTROL,
-    CAN_TICK, TRUTH, CAN_FRAME,
+    SIM_CLOCK, CAN_TICK, TRUTH, CAN_FRAME, COORDINATOR_DEBUG, LIVELINESS_SEEN,
 )
 
 

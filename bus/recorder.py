@@ -1,16 +1,21 @@
-"""The MCAP recorder: every message of every plane, with protobuf schemas embedded.
+"""The recorder: every message of every plane into ``log.mcap``, with what made the run.
 
 Each key becomes an MCAP channel whose schema is the catalogue's message
 type, stored as a FileDescriptorSet, so Foxglove and the ``mcap`` tools decode
-the log without this project. Messages are logged at their sim-time stamp
-(the time of record); publish time is the wall clock on arrival. Chunks are
-small so that a killed run loses at most one chunk; :func:`inspect_log`
-recovers what precedes a torn end.
+the log without this project. The log time is the sim time of the
+message's header stamp (plus an optional wall-clock epoch offset, so that
+Foxglove shows real dates); publish time is the wall clock on arrival.
+The log describes itself: MCAP metadata ``polybot`` (version, commit,
+command line, scenario, seed, trial, transport, mode, schema version, the
+log time's offset) and attachments (the resolved scenario, the flash
+images). Foxglove's 3-D messages are derived as the truth and the debug
+channel arrive (``bus.log.scene``). Writing and reading live in ``bus.log``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
 import threading
@@ -18,91 +23,130 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO
 
-from mcap.exceptions import McapError
-from mcap.reader import NonSeekingReader, make_reader
-from mcap.writer import CompressionType, Writer
+from google.protobuf.message import Message
 
-from bus.catalogue import SIM_STATUS, decode, file_descriptor_set, liveliness_key, topic_of_key
+from bus.catalogue import (SCHEMA_VERSION, SIM_STATUS, decode, file_descriptor_set,
+                           liveliness_key, topic_of_key)
 from bus.errors import LogError, MalformedMessage, PolybotError
+from bus.log.reader import ChannelInfo, LogInfo, LogReader, open_polybot_log
+from bus.log.scene import SceneDeriver, protobuf_schema
+from bus.log.writer import CHUNK_SIZE, Attachment, LogWriter, SchemaRef
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
 
+__all__ = ["ChannelInfo", "LogDescription", "LogInfo", "McapLog", "RecorderRuntime",
+           "inspect_log"]
+
 log = logging.getLogger("polybot.recorder")
 
-CHUNK_SIZE = 64 * 1024
 RAW_ENCODING = "application/octet-stream"
+METADATA_NAME = "polybot"
+LOG_DESCRIPTION = "logs/recorder-description.json"
+"""Where a run folder keeps the recorder's ``--describe`` file."""
+
+
+@dataclass
+class LogDescription:
+    """What a log says about itself: ``metadata`` values and attached files.
+
+    ``metadata["plate_m"]`` sizes the 3-D scene's plates (absent: no scene);
+    ``metadata["log_time_offset_ns"]`` is added to every log time.
+    """
+
+    metadata: dict[str, str] = field(default_factory=dict)
+    attachments: list[Attachment] = field(default_factory=list)
+
+    @property
+    def offset_ns(self) -> int:
+        return int(self.metadata.get("log_time_offset_ns", "0"))
+
+    def to_json(self) -> str:
+        """As the recorder process reads it (``--describe``); attachments are UTF-8 text."""
+        return json.dumps({"metadata": self.metadata,
+                           "attachments": [{"name": a.name, "media_type": a.media_type,
+                                            "text": a.data.decode()} for a in self.attachments]},
+                          indent=1)
+
+    @classmethod
+    def read(cls, path: Path) -> LogDescription:
+        try:
+            raw = json.loads(path.read_text())
+            return cls({str(k): str(v) for k, v in raw["metadata"].items()},
+                       [Attachment(a["name"], a["media_type"], a["text"].encode())
+                        for a in raw["attachments"]])
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            raise LogError(f"{path}: not a log description ({err}); let `polybot run` write "
+                           "it") from None
 
 
 class McapLog:
-    """Writes polybot messages into one MCAP file."""
+    """Writes polybot messages, and the 3-D scene derived from them, into one MCAP file."""
 
-    def __init__(self, path: Path, robot: str, chunk_size: int = CHUNK_SIZE) -> None:
+    def __init__(self, path: Path, robot: str, description: LogDescription | None = None,
+                 chunk_size: int = CHUNK_SIZE) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh: IO[bytes] = open(self.path, "wb")
-        self._writer = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self._writer.start(profile="", library="polybot")
-        self._fds = file_descriptor_set()
-        self._schemas: dict[str, int] = {}
-        self._channels: dict[str, int] = {}
-        self._lock = threading.Lock()
-        self.counts: Counter[str] = Counter()
-        self.malformed = 0
         self.robot = robot
-        self.closed = False
+        desc = description or LogDescription()
+        meta = {"schema_version": str(SCHEMA_VERSION), "robot": robot,
+                "log_time": "sim time of the header stamp, ns, plus log_time_offset_ns",
+                "log_time_offset_ns": str(desc.offset_ns), **desc.metadata}
+        self.offset_ns = desc.offset_ns
+        self._writer = LogWriter(self.path, metadata={METADATA_NAME: meta},
+                                 attachments=desc.attachments, chunk_size=chunk_size)
+        self._polybot = SchemaRef("", "protobuf", file_descriptor_set())
+        self._derived: dict[type[Message], SchemaRef] = {}
+        plate = float(meta.get("plate_m", "0") or 0)
+        self._scene = SceneDeriver(robot, plate, self.offset_ns) if plate > 0 else None
+        self._lock = threading.Lock()
+        self.malformed = 0
 
-    def _channel(self, key: str) -> int:
-        cid = self._channels.get(key)
-        if cid is not None:
-            return cid
-        topic = topic_of_key(key)
-        if topic is None:
-            cid = self._writer.register_channel(key, RAW_ENCODING, 0)
-        else:
-            sid = self._schemas.get(topic.schema_name)
-            if sid is None:
-                sid = self._writer.register_schema(topic.schema_name, "protobuf", self._fds)
-                self._schemas[topic.schema_name] = sid
-            cid = self._writer.register_channel(key, "protobuf", sid,
-                                                {"plane": topic.plane.value, "topic": topic.name})
-        self._channels[key] = cid
-        return cid
+    @property
+    def counts(self) -> Counter[str]:
+        return self._writer.counts
+
+    @property
+    def late(self) -> int:
+        return self._writer.late
+
+    @property
+    def closed(self) -> bool:
+        return self._writer.closed
 
     def write(self, key: str, payload: bytes) -> None:
         """Log one message at its header stamp (0 when it cannot be decoded)."""
         topic = topic_of_key(key)
-        stamp = 0
-        if topic is not None:
-            try:
-                stamp = decode(topic, payload).header.stamp_ns
-            except MalformedMessage:
-                self.malformed += 1  # kept in the log as sent: it is evidence
-        with self._lock:
-            if self.closed:
-                return
-            cid = self._channel(key)
-            seq = self.counts[key]
-            self.counts[key] += 1
-            self._writer.add_message(cid, log_time=stamp, data=payload,
-                                     publish_time=time.time_ns(), sequence=seq)
+        if topic is None:
+            self._writer.write(key, self.offset_ns, payload, RAW_ENCODING)
+            return
+        stamp, msg = 0, None
+        try:
+            msg = decode(topic, payload)
+            stamp = msg.header.stamp_ns
+        except MalformedMessage:
+            self.malformed += 1  # kept in the log as sent: it is evidence
+        schema = SchemaRef(topic.schema_name, "protobuf", self._polybot.data)
+        self._writer.write(key, stamp + self.offset_ns, payload, "protobuf", schema,
+                           {"plane": topic.plane.value, "topic": topic.name})
+        if msg is not None and self._scene is not None and topic in SceneDeriver.INPUTS:
+            with self._lock:                    # the deriver keeps state (the mission's)
+                derived = self._scene.derive(topic, msg)
+            for dkey, dmsg in derived:
+                cls = type(dmsg)
+                ref = self._derived.get(cls) or self._derived.setdefault(cls, protobuf_schema(cls))
+                self._writer.write(dkey, stamp + self.offset_ns, dmsg.SerializeToString(),
+                                   "protobuf", ref, {"plane": "viz", "derived": "true"})
 
     def close(self) -> None:
-        with self._lock:
-            if self.closed:
-                return
-            self.closed = True
-            self._writer.finish()
-            self._fh.close()
+        self._writer.close()
 
 
 class RecorderRuntime:
     """Subscribes to everything under ``polybot/<robot>/`` and writes it down."""
 
-    def __init__(self, node: Node, path: Path) -> None:
+    def __init__(self, node: Node, path: Path, description: LogDescription | None = None) -> None:
         self.node = node
-        self.log = McapLog(path, node.robot)
+        self.log = McapLog(path, node.robot, description)
         self.finished = threading.Event()
         self.last_message = time.monotonic()
         node.subscribe_raw(f"polybot/{node.robot}/**", self._on_sample)
@@ -121,71 +165,14 @@ class RecorderRuntime:
         self.log.close()
 
 
-# ------------------------------------------------------------------ reading
-@dataclass
-class ChannelInfo:
-    topic: str
-    schema: str
-    encoding: str
-    count: int = 0
-
-
-@dataclass
-class LogInfo:
-    path: str
-    channels: list[ChannelInfo] = field(default_factory=list)
-    start_ns: int = 0
-    end_ns: int = 0
-    complete: bool = True   # False: the file has no summary (a killed run); counts recovered
-
-    @property
-    def message_count(self) -> int:
-        return sum(c.count for c in self.channels)
-
-
 def inspect_log(path: str | Path) -> LogInfo:
     """Channels, message counts and time span of a log, even a torn one."""
-    path = Path(path)
-    if not path.is_file():
-        raise LogError(f"{path}: no such log file; pass the log.mcap inside a run folder")
-    info = LogInfo(str(path))
-    with open(path, "rb") as fh:
-        magic = fh.read(8)
-        if magic != b"\x89MCAP0\r\n":
-            raise LogError(f"{path}: not an MCAP file (bad magic); pass a log.mcap written by polybot")
-        fh.seek(0)
-        try:
-            summary = make_reader(fh).get_summary()
-        except (McapError, ValueError, EOFError):
-            summary = None
-        if summary is not None and summary.statistics is not None:
-            stats = summary.statistics
-            for cid, ch in sorted(summary.channels.items()):
-                schema = summary.schemas.get(ch.schema_id)
-                info.channels.append(ChannelInfo(ch.topic, schema.name if schema else "-",
-                                                 ch.message_encoding,
-                                                 stats.channel_message_counts.get(cid, 0)))
-            info.start_ns, info.end_ns = stats.message_start_time, stats.message_end_time
-            return info
-        info.complete = False
-        fh.seek(0)
-        by_id: dict[int, ChannelInfo] = {}
-        first, last = None, 0
-        try:
-            stream = NonSeekingReader(fh, validate_crcs=False)
-            for schema, channel, message in stream.iter_messages(log_time_order=False):
-                ci = by_id.get(channel.id)
-                if ci is None:
-                    ci = by_id[channel.id] = ChannelInfo(channel.topic, schema.name if schema else "-",
-                                                         channel.message_encoding)
-                ci.count += 1
-                first = message.log_time if first is None else min(first, message.log_time)
-                last = max(last, message.log_time)
-        except (McapError, ValueError, EOFError, KeyError):
-            pass  # torn tail: keep everything before it
-        info.channels = [by_id[k] for k in sorted(by_id)]
-        info.start_ns, info.end_ns = first or 0, last
-    return info
+    return LogReader(path).info()
+
+
+def read_polybot_log(path: str | Path) -> LogReader:
+    """A polybot log of this catalogue's schema version; one clear error otherwise."""
+    return open_polybot_log(path, SCHEMA_VERSION)
 
 
 # ------------------------------------------------------------------ process
@@ -201,12 +188,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", required=True, type=Path)
     parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
                         help="how the run is paced (for the robot bus on CAN)")
+    parser.add_argument("--describe", type=Path, default=None, metavar="JSON",
+                        help="what the log says about its run (metadata, attachments)")
     add_zenoh_args(parser)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     stop = exit_on_signals()
     clock = FollowingClock()
     try:
+        description = LogDescription.read(args.describe) if args.describe else None
         transport = open_child_transport(args, args.robot, lockstep=args.mode == "lockstep",
                                          name="recorder", clock=clock)
     except PolybotError as err:
@@ -214,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     node = Node(transport, args.robot, 0, inline=True, name="recorder")
     node.subscribe(TRUTH, lambda truth, key: clock.mark(truth.header.stamp_ns))
-    recorder = RecorderRuntime(node, args.out)
+    recorder = RecorderRuntime(node, args.out, description)
     try:
         gone = watch_parent(node, liveliness_key(args.robot, "supervisor", "*"))
         while not (stop.is_set() or gone.is_set()):
@@ -226,7 +216,8 @@ def main(argv: list[str] | None = None) -> int:
         recorder.close()
         write_can_report(transport, args)
     total = sum(recorder.log.counts.values())
-    log.info("wrote %d messages on %d channels to %s", total, len(recorder.log.counts), args.out)
+    log.info("wrote %d messages on %d channels to %s (%d arrived after the reorder window)",
+             total, len(recorder.log.counts), args.out, recorder.log.late)
     return 0
 
 

@@ -16,6 +16,8 @@ against each):
 * a liveliness token is visible to watchers until it is undeclared or its
   owner's transport closes; a watcher first hears of the tokens alive when it
   starts.
+* ``flush`` returns once what was published has left the participant, so a
+  transport closed right after it loses nothing.
 """
 
 from __future__ import annotations
@@ -62,6 +64,12 @@ class Transport(ABC):
     @abstractmethod
     def watch_tokens(self, keyexpr: str, callback: TokenCallback) -> Handle:
         """Report tokens matching ``keyexpr`` as they appear (True) and go (False)."""
+
+    def flush(self, timeout_s: float = 5.0) -> None:
+        """Return once what this participant published has left it (up to ``timeout_s``).
+
+        Backends that deliver synchronously (``local``) have nothing to wait for.
+        """
 
     @abstractmethod
     def close(self) -> None:

@@ -52,6 +52,7 @@ from bus.catalogue import (FACE_CONTACT, IR_SAMPLES, JOINT_COMMAND, JOINT_STATE,
 from bus.proto import polybot_pb2 as pb
 from bus.reasons import describe
 from coordinator import medium_range as mr
+from coordinator.debug import DebugChannel
 from coordinator.ir_readings import ReadingAssembler, offset_of
 from coordinator.kinematics import (DHChain, IKResult, invert, mated_pose, nearest_orientation,
                                     quarter_rot_x, solve_ik, transform)
@@ -140,8 +141,12 @@ class Dock:
 
     def __init__(self, config: FirmwareConfig, epoch: int, port: RobotBusPort,
                  memory: BusMemory | None = None,
-                 live: Callable[[], Iterable[int]] | None = None) -> None:
+                 live: Callable[[], Iterable[int]] | None = None,
+                 debug: DebugChannel | None = None) -> None:
         task = config.task
+        self.debug = debug or DebugChannel()
+        self.debug.epoch = epoch
+        self._centering_error = (0.0, 0.0)
         self.config, self.epoch, self.port, self.task = config, epoch, port, task
         self.gen = config.generation
         self.moving, self.target = int(task["moving"]), int(task["target"])
@@ -239,11 +244,21 @@ class Dock:
 
     # ---------------------------------------------------------------- the bus
     def _send_phase(self, event: int, ok: bool = False, method: int = 0,
-                    failure: PhaseFailed | None = None) -> None:
-        why = {} if failure is None else {"reason": failure.reason, "value": failure.value,
-                                          "limit": failure.limit}
+                    failure: PhaseFailed | None = None, why: str = "") -> None:
+        fields = {} if failure is None else {"reason": failure.reason, "value": failure.value,
+                                             "limit": failure.limit}
         self.port.send(PHASE, pb.PhaseReport(epoch=self.epoch, phase=self.phase, event=event,
-                                             ok=ok, method=method, **why))
+                                             ok=ok, method=method, **fields))
+        self.debug.on_phase(self.phase, event == pb.PHASE_STARTED, method, ok,
+                            why or (str(failure) if failure else ""),
+                            failure.reason if failure else 0)
+
+    def _debug_belief(self) -> None:
+        """Debug channel: where the kinematic model puts the docking faces now."""
+        if self.debug.enabled and all(m in self.angles for c in self.chains.values()
+                                      for m in c.module_ids):
+            t_m, t_t = self._poses()
+            self.debug.on_belief({self.moving_face: t_m, self.target_face: t_t}, self.latches)
 
     def _mission(self, state: int, failure: PhaseFailed | None = None) -> None:
         reason, value, limit = ((failure.reason, failure.value, failure.limit) if failure
@@ -336,6 +351,8 @@ class Dock:
             self._mission(pb.MISSION_SUCCEEDED)
         except PhaseFailed as failure:
             self._fail(failure)
+        if any(topic is JOINT_STATE for topic, _ in messages):
+            self._debug_belief()
 
     def _fail(self, failure: PhaseFailed) -> None:
         """Stop moving; the phase and the mission end failed, saying why."""
@@ -402,6 +419,8 @@ class Dock:
         """Inverse kinematics of the moving chain to put its tip face at ``goal``, then move."""
         chain = self.chains[self.moving]
         result = self._ik(chain, goal, self._theta(chain))
+        self.debug.on_move(goal, self.moving_face, result.converged,
+                           result.residual_translation, result.residual_rotation)
         if not result.converged and required:
             raise PhaseFailed(pb.REASON_IK_NO_SOLUTION, result.residual_translation * 1e3,
                               IK_TOLERANCE_MM)
@@ -427,8 +446,8 @@ class Dock:
         self.phase = phase
         self._send_phase(pb.PHASE_STARTED, method=method)
 
-    def _end(self, method: int = 0) -> None:
-        self._send_phase(pb.PHASE_ENDED, ok=True, method=method)
+    def _end(self, method: int = 0, why: str = "") -> None:
+        self._send_phase(pb.PHASE_ENDED, ok=True, method=method, why=why)
 
     def _wants(self, name: str) -> bool:
         return name in self.phases
@@ -495,7 +514,7 @@ class Dock:
         if not (yield from self._move_face(goal, patience_s=10.0)):
             raise PhaseFailed(*self.waiting)
         if (yield from self._look()):
-            self._end(pb.METHOD_INVERSE_KINEMATICS)
+            self._end(pb.METHOD_INVERSE_KINEMATICS, "each face sees the other")
             return
         # Spiral search (paper III-A): goals around the first, ring by ring.
         for point in self._spiral():
@@ -503,7 +522,8 @@ class Dock:
             if not (yield from self._move_face(goal, required=False)):
                 continue
             if (yield from self._look()):
-                self._end(pb.METHOD_SPIRAL_SEARCH)
+                self._end(pb.METHOD_SPIRAL_SEARCH, f"each face sees the other at spiral point "
+                          f"{point[0] * 1e3:.0f}, {point[1] * 1e3:.0f} mm")
                 return
         raise PhaseFailed(*self.waiting)
 
@@ -583,16 +603,21 @@ class Dock:
             stuck = (float(p[0]) < BLOCKED_WITHIN_M and asked_close < -BLOCKED_MIN_M
                      and model[0] - model_gap > BLOCKED_FRACTION * asked_close)
             blocked = blocked + 1 if stuck else 0
+            why = "centred at the end gap"
             if blocked >= BLOCKED_STEPS:
+                why = "the face stopped moving in: the plates touch"
                 # Steps asked to close in and the face barely moved: the plates
                 # touch (an edge, when tilted). Short range takes it from here.
                 log.debug("%.2f s medium: blocked at model gap %.2f mm", self.now, model[0] * 1e3)
                 done = True
             log.debug("%.2f s medium %s: model %s est %s delta %s done %s", self.now, chosen,
                       _mm_deg(model), _mm_deg(p), _mm_deg(delta), done)
+            self.debug.on_medium_step(used, readings, model, p, delta,
+                                      self._centering_error if used == pb.METHOD_CENTERING
+                                      else None)
             if done:
                 self._hold(self.chains[self.moving].module_ids)
-                self._end(used)
+                self._end(used, why)
                 return
             asked_close, model_gap = float(delta[0]), float(model[0])
             t_o = invert(o.offset_transform(p)) @ o.offset_transform(p + delta)
@@ -636,6 +661,7 @@ class Dock:
             st = mr.centering_step(self.gen, readings, gap=gap, ambient=AMBIENT_COUNTS)
         d = (self._planar_centering(st, float(model[5]), YAW_PRIOR_COUNTS_PER_DEG[self.gen])
              if self.planar else st.delta)
+        self._centering_error = (math.hypot(d[1], d[2]), float(np.max(np.abs(d[3:]))))
         off = max(math.hypot(d[1], d[2]) / CENTRING_GATE_M,
                   float(np.max(np.abs(d[3:]))) / CENTRING_GATE_RAD)
         if self.gen == "G3" and gap < IR_GAP_BAND_M[0]:
@@ -785,7 +811,8 @@ class Dock:
             # Paper III-D: forward moves with the latches open; the wiggles come after the
             # latches are allowed to close (the latch phase).
             yield from self._press(*self.press_from, wiggle=False)
-            self._end(pb.METHOD_INVERSE_KINEMATICS)
+            self._end(pb.METHOD_INVERSE_KINEMATICS,
+                      "pressed past contact with the latches open (G2 is blind here)")
             return
         for attempt in range(SHORT_TRIES):
             self._wait_for(pb.REASON_PINS_NOT_SEATED, attempt, SHORT_TRIES)
@@ -793,7 +820,7 @@ class Dock:
                 yield from self._move_face(self.press_from[0], required=False)
             yield from self._press(*self.press_from)
             if self._latched():
-                self._end(pb.METHOD_WIGGLE)
+                self._end(pb.METHOD_WIGGLE, f"latched on press {attempt + 1}")
                 return
         raise PhaseFailed(pb.REASON_PINS_NOT_SEATED, SHORT_TRIES, SHORT_TRIES)
 
@@ -842,7 +869,7 @@ class Dock:
             yield
         self._hold(self.chains[self.moving].module_ids)
         self._change_topology(self.moving_face, self.target_face, joined=True)
-        self._end(pb.METHOD_LATCHING)
+        self._end(pb.METHOD_LATCHING, "latched, confirmed by the latch sensors and the IR")
 
     def _confirmed(self) -> bool:
         """Latched by the latch sensors, and the IR agrees (paper III-C, IV-C)."""
@@ -894,7 +921,7 @@ class Dock:
             self._change_topology(face, (0, 0), joined=False)
         for f in faces:
             self._latch(f, pb.LATCH_ACTION_CLOSE)
-        self._end(pb.METHOD_RELEASE)
+        self._end(pb.METHOD_RELEASE, "latch opened and the plate moved away")
 
     def _grown_chain(self) -> DHChain:
         mover, target = self.chains[self.moving], self.chains[self.target]

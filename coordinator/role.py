@@ -7,6 +7,7 @@ from collections.abc import Callable, Iterable
 from google.protobuf.message import Message
 
 from bus.catalogue import JOINT_STATE, Topic
+from coordinator.debug import DebugChannel
 from coordinator.election import Election, elect
 from coordinator.memory import BusMemory
 from coordinator.tasks import TASKS
@@ -19,11 +20,13 @@ class CoordinatorRole:
 
     def __init__(self, config: FirmwareConfig, election: Election, port: RobotBusPort,
                  memory: BusMemory | None = None,
-                 live: Callable[[], Iterable[int]] | None = None) -> None:
+                 live: Callable[[], Iterable[int]] | None = None,
+                 debug: DebugChannel | None = None) -> None:
         self.election = election
         kind = config.task.get("kind", "scripted_motion")
         port.listen(JOINT_STATE)
-        self.task = TASKS[kind](config, election.epoch, port, memory=memory, live=live)
+        self.task = TASKS[kind](config, election.epoch, port, memory=memory, live=live,
+                                debug=debug)
 
     @staticmethod
     def deputy(leader: int, live: Iterable[int]) -> int | None:

@@ -8,6 +8,7 @@ stderr naming what is wrong and the fix).
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
 import sys
 import time
@@ -20,6 +21,7 @@ from physics.trial import STREAMS, check_stream
 TRANSPORTS = ("local", "zenoh", "can")
 EVAL_TRANSPORTS = ("local", "zenoh")
 MODES = ("lockstep", "realtime")
+DEBUG_COMMANDS = ("replay", "view", "rerun", "diff")   # deploy/debug/<name>.py: add_parser, run
 
 
 class _Parser(argparse.ArgumentParser):
@@ -74,6 +76,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--can-modules", default="", metavar="IDS",
                      help="--transport zenoh --mode realtime: only these modules (e.g. 3 or 3,5) "
                           "on a CAN bus, bridged to the rest on Zenoh (hardware in the loop)")
+    run.add_argument("--wall-epoch", action="store_true",
+                     help="log times from the wall clock at the start (Foxglove shows real "
+                     "dates) instead of sim time from 0; the headers keep sim time")
 
     curve = sub.add_parser("ir-curve", help="IR intensity against distance and angle (PNG, CSV), "
                            "the analogue of the paper's Fig. 11")
@@ -136,6 +141,8 @@ def _parser() -> argparse.ArgumentParser:
 
     insp = sub.add_parser("inspect", help="list a log's channels, message counts and time span")
     insp.add_argument("log", type=Path, help="a log.mcap, or a run folder holding one")
+    for name in DEBUG_COMMANDS:
+        importlib.import_module(f"deploy.debug.{name}").add_parser(sub)
     return p
 
 
@@ -166,13 +173,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
         progress.say(banner)
 
-        result = run_local(scenario, args.mode, out, progress, can=can)
+        result = run_local(scenario, args.mode, out, progress, can=can,
+                           wall_epoch=args.wall_epoch)
     else:
         from deploy.launcher import run_zenoh
 
         result = run_zenoh(scenario, args.mode, out, progress, scenario_path=args.scenario,
                            manifest=manifest, banner=banner, can=can,
-                           can_modules=_module_list(args.can_modules))
+                           can_modules=_module_list(args.can_modules),
+                           wall_epoch=args.wall_epoch)
     _print_result(result.summary)
     extra = ""
     if result.summary.get("phases"):
@@ -364,8 +373,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
 def _cmd_inspect(args: argparse.Namespace) -> int:
     from bus.recorder import inspect_log
 
-    path = args.log / "log.mcap" if args.log.is_dir() else args.log
-    info = inspect_log(path)
+    info = inspect_log(args.log)
     print(f"{info.path}: {info.message_count} messages on {len(info.channels)} channels, "
           f"sim time {info.start_ns / 1e9:.3f} s to {info.end_ns / 1e9:.3f} s"
           + ("" if info.complete else " (no summary: a torn log, counts recovered by scanning)"))
@@ -410,6 +418,8 @@ def main(argv: list[str] | None = None) -> int:
 
             return {"agent": commands.cmd_agent, "certs": commands.cmd_certs}.get(
                 args.command, commands.cmd_by_hand)(args)
+        if args.command in DEBUG_COMMANDS:
+            return importlib.import_module(f"deploy.debug.{args.command}").run(args)
         return _cmd_inspect(args)
     except RunError as err:  # the input was fine; the run could not finish
         print(f"polybot: run failed: {err}", file=sys.stderr)

@@ -128,16 +128,19 @@ def _supervisor_transport(client: ZenohSettings, scenario: Scenario, lockstep: b
 def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress | None = None,
               scenario_path: str | None = None, record: bool = True,
               manifest: Manifest | None = None, banner: str = "",
-              can: CanSettings | None = None, can_modules: tuple[int, ...] = ()) -> RunResult:
+              can: CanSettings | None = None, can_modules: tuple[int, ...] = (),
+              wall_epoch: bool = False) -> RunResult:
     """Run ``scenario`` as one process per part, placed by ``manifest`` (None: all here).
 
     ``banner`` is said once the input has passed every check (bad input is one line).
     With ``can`` the robot bus goes on that CAN bus (``deploy/can_run.py``);
     ``can_modules`` (realtime only) puts just those modules on it, bridged to
     the others on Zenoh, as a real board would join (hardware in the loop).
+    ``wall_epoch``: the log's times start at the wall clock (``polybot run --wall-epoch``).
     """
     progress = progress or Progress(enabled=False)
-    specs = process_specs(scenario, mode, record, scenario_path)
+    specs = process_specs(scenario, mode, record, scenario_path, wall_epoch,
+                          robot_bus="can" if can is not None or can_modules else "zenoh")
     plan = bus = None
     first: list[processes.ProcessSpec] = []     # started before the rest, in this order
     if can_modules:

@@ -19,6 +19,7 @@ from bus.node import Node
 from bus.recorder import RecorderRuntime
 from bus.transport import Transport, open_transport
 from deploy.flash import module_configs
+from deploy.log_meta import describe_run
 from deploy.progress import Progress
 from deploy.summary import ProcessInfo, RunResult, build_summary, write_summary
 from deploy.supervisor import Supervisor
@@ -28,7 +29,8 @@ from physics.server import PhysicsServer
 
 
 def run_local(scenario: Scenario, mode: str, out_dir: Path, progress: Progress | None = None,
-              record: bool = True, can: CanSettings | None = None) -> RunResult:
+              record: bool = True, can: CanSettings | None = None,
+              wall_epoch: bool = False) -> RunResult:
     """The run in this process; with ``can``, the robot bus on that CAN bus (python-can's
     in-process ``virtual`` by default, each participant a bus of its own)."""
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -63,10 +65,14 @@ def run_local(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
         return physics.tick * physics.period_ns if physics is not None else 0
 
     wall0 = time.monotonic()
+    configs = module_configs(scenario, lockstep=mode == "lockstep")
     supervisor = Supervisor(node(0, "supervisor"), scenario, progress)
-    recorder = RecorderRuntime(node(0, "recorder"), out_dir / "log.mcap") if record else None
+    recorder = (RecorderRuntime(node(0, "recorder"), out_dir / "log.mcap",
+                                describe_run(scenario, "local", mode, configs, wall_epoch,
+                                             "can" if can is not None else "local"))
+                if record else None)
     modules = [ModuleRuntime(node(c.firmware.module_id, f"module {c.firmware.module_id}"), c)
-               for c in module_configs(scenario, lockstep=mode == "lockstep")]
+               for c in configs]
     physics = PhysicsServer(node(0, "physics"), scenario, mode, expect_recorder=record,
                             expect_supervisor=True, can_ticks=plan is not None)
 

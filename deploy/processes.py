@@ -84,8 +84,12 @@ class ProcessSpec:
         can = (["--robot-bus", "can", "--can-report", str(run_dir / "can" / f"{self.name}.json"),
                 *self.robot_bus] if self.robot_bus else [])
         if self.role == "recorder":
+            from bus.recorder import LOG_DESCRIPTION
+
+            described = ([f"--describe={run_dir / LOG_DESCRIPTION}"]
+                         if LOG_DESCRIPTION in self.files else [])
             return ["bus.recorder", "--robot", self.robot, "--out", str(run_dir / "log.mcap"),
-                    "--mode", self.mode, *can]
+                    "--mode", self.mode, *can, *described]
         if self.role == "module":
             return ["modules.process", "--flash", str(run_dir / f"flash/{self.name}.json"), *can]
         if self.role == "can-server":

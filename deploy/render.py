@@ -36,31 +36,36 @@ class RunLog:
 
 def read_run(folder: Path) -> RunLog:
     """Read a run folder; one clear error if it is not one (or has no log)."""
-    from mcap.reader import make_reader
-
     from bus.catalogue import TRUTH
     from bus.proto import polybot_pb2 as pb
+    from bus.recorder import METADATA_NAME, read_polybot_log
 
     summary_path, log_path = folder / "summary.json", folder / "log.mcap"
-    if not summary_path.is_file():
-        raise PolybotError(f"{folder}: no summary.json; pass a run folder written by `polybot run`")
     if not log_path.is_file():
+        if not summary_path.is_file():
+            raise PolybotError(f"{folder}: no summary.json; pass a run folder written by "
+                               "`polybot run`")
         raise PolybotError(f"{folder}: no log.mcap; eval trials keep theirs only with "
                            "`polybot eval --record`")
-    try:
-        summary = json.loads(summary_path.read_text())
-    except json.JSONDecodeError as err:
-        raise PolybotError(f"{summary_path}: not a summary ({err}); pass a run folder") from None
-    truth = []
-    try:
-        with open(log_path, "rb") as fh:
-            for _, channel, message in make_reader(fh).iter_messages():
-                if channel.topic.endswith("/" + TRUTH.path):
-                    truth.append((message.log_time / 1e9, pb.Truth.FromString(message.data)))
-    except Exception as err:  # noqa: BLE001 - mcap raises several kinds on a torn file
-        if not truth:
-            raise PolybotError(f"{log_path}: cannot be read ({type(err).__name__}: {err}); "
-                               "`polybot inspect` shows what it holds") from None
+    reader = read_polybot_log(log_path)           # reads what precedes a torn end
+    meta = reader.metadata.get(METADATA_NAME, {})
+    if summary_path.is_file():
+        try:
+            summary = json.loads(summary_path.read_text())
+        except json.JSONDecodeError as err:
+            raise PolybotError(f"{summary_path}: not a summary ({err}); pass a run folder") from None
+    elif meta.get("scenario_path"):
+        # A killed run leaves no summary: the log says what made it.
+        summary = {"scenario": meta.get("scenario", ""), "scenario_path": meta["scenario_path"],
+                   "seed": int(meta.get("seed", "0"))}
+        if meta.get("trial"):
+            summary["trial"] = int(meta["trial"])
+    else:
+        raise PolybotError(f"{folder}: no summary.json and a log that does not say what made it; "
+                           "pass a run folder written by `polybot run`")
+    offset = int(meta.get("log_time_offset_ns", "0") or 0)
+    truth = [((m.log_time - offset) / 1e9, pb.Truth.FromString(m.data))
+             for m in reader.messages(lambda topic: topic.endswith("/" + TRUTH.path))]
     if not truth:
         raise PolybotError(f"{log_path}: no ground-truth messages; the run never stepped")
     truth.sort(key=lambda t: t[0])

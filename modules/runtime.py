@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import logging
 
-from bus.catalogue import (ELECTION, JOINT_COMMAND, LATCH_COMMAND, SENSE, SIM_STATUS, SLOT_ASSIGN,
-                           SLOT_SYNC, liveliness_key)
+from bus.catalogue import (COORDINATOR_DEBUG, ELECTION, JOINT_COMMAND, LATCH_COMMAND,
+                           LIVELINESS_SEEN, SENSE, SIM_STATUS, SLOT_ASSIGN, SLOT_SYNC,
+                           liveliness_key)
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
+from coordinator.debug import DebugChannel
 from coordinator.election import Election, Elector
 from coordinator.memory import REMEMBERED, BusMemory
 from coordinator.role import CoordinatorRole
@@ -65,7 +67,11 @@ class ModuleRuntime:
                 self._take_role(self.elector.term)
             elif topic is SLOT_ASSIGN or topic is SLOT_SYNC:
                 self.ir.handle(topic, msg, self.port.rx_local_ns(msg))
+        before = set(self.elector.live)
         new_term = self.elector.tick()
+        for module in sorted(before ^ self.elector.live):
+            self.node.publish(LIVELINESS_SEEN, pb.LivelinessChange(
+                module_id=module, alive=module in self.elector.live), src=self.module_id)
         if new_term is not None:
             self._take_role(new_term)
         self.memory.observe(messages)
@@ -103,13 +109,18 @@ class ModuleRuntime:
             # starts from what this module kept of the bus, and the sensors.
             self.coordinator = CoordinatorRole(self.config.firmware, term, self.port,
                                                memory=self.memory,
-                                               live=lambda: self.elector.live)
+                                               live=lambda: self.elector.live,
+                                               debug=DebugChannel(self._send_debug))
             self._announce = True
         else:
             self.coordinator = None
             if CoordinatorRole.deputy(term.leader, self.elector.live) == self.module_id:
                 for topic in REMEMBERED:
                     self.port.listen(topic)
+
+    def _send_debug(self, msg: pb.CoordinatorDebug) -> None:
+        """The coordinator's debug channel: beside the hardware plane, never on the robot bus."""
+        self.node.publish(COORDINATOR_DEBUG, msg, src=self.module_id)
 
     def _plan_ir(self, period_ns: int) -> None:
         """Plan the IR of the coming tick: from where the last window ended to one tick on."""

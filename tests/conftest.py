@@ -68,6 +68,16 @@ def run_polybot(*args: str, timeout: float = 120.0) -> subprocess.CompletedProce
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
+def run_cli_here(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
+    """The CLI in this process (no interpreter to start): exit status, stdout, stderr."""
+    from deploy.cli import main
+
+    capsys.readouterr()
+    code = main(list(args))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
 @contextmanager
 def local_nodes(n: int, robot: str = "t") -> Iterator[list[Node]]:
     """``n`` nodes on one private local channel, closed afterwards."""
@@ -78,3 +88,40 @@ def local_nodes(n: int, robot: str = "t") -> Iterator[list[Node]]:
     finally:
         for node in nodes:
             node.close()
+
+
+# ------------------------------------------------------------ shared runs
+# Whole runs cost seconds each: the tests that only read a run share these.
+GROW = str(SCENARIOS / "g2_grow_arm.toml")
+LOOP = str(SCENARIOS / "loop_close.toml")
+
+
+@pytest.fixture(scope="session")
+def grow_run(tmp_path_factory: pytest.TempPathFactory
+             ) -> tuple[subprocess.CompletedProcess[str], Path]:
+    """The demo over Zenoh (one OS process per part): the CLI's result and the run folder."""
+    out = tmp_path_factory.mktemp("grow") / "run"
+    done = run_polybot("run", GROW, "--transport", "zenoh", "--out", str(out))
+    return done, out
+
+
+@pytest.fixture(scope="session")
+def grow_local_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The demo, same seed, over the local transport in one process."""
+    out = tmp_path_factory.mktemp("grow-local") / "run"
+    done = run_polybot("run", GROW, "--transport", "local", "--out", str(out), "--quiet")
+    assert done.returncode == 0, done.stdout + done.stderr
+    return out
+
+
+@pytest.fixture(scope="session")
+def loop_runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """A G3 run (the snake closing into a loop) over local, with its seed and with seed + 1."""
+    base = tmp_path_factory.mktemp("loop")
+    runs = []
+    for name, seed in (("seed-a", "11"), ("seed-b", "12")):
+        done = run_polybot("run", LOOP, "--transport", "local", "--seed", seed,
+                           "--out", str(base / name), "--quiet")
+        assert done.returncode in (0, 1), done.stdout + done.stderr
+        runs.append(base / name)
+    return runs[0], runs[1]

@@ -145,7 +145,7 @@ def test_a_module_publishes_only_its_own_keys() -> None:
     for topic in TOPICS:
         for sender in (3, 5):
             key = topic.key(ROBOT, src=sender, module=5)
-            own = topic.plane is Plane.BUS and sender == 3
+            own = topic.plane in (Plane.BUS, Plane.DEBUG) and sender == 3   # debug: its own too
             assert _may_publish("module-3", key) == own, key
     assert _may_publish("module-3", DRIVE.key(ROBOT, module=3))
     assert not _may_publish("module-3", DRIVE.key(ROBOT, module=5))

@@ -52,13 +52,6 @@ def read_messages(log: Path, skip_sim: bool = True) -> list[tuple[int, str, byte
     return sorted(rows)
 
 
-@pytest.fixture(scope="module")
-def grow_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[subprocess.CompletedProcess[str], Path]:
-    out = tmp_path_factory.mktemp("grow") / "run"
-    done = run_polybot("run", GROW, "--transport", "zenoh", "--out", str(out))
-    return done, out
-
-
 def test_grow_arm_runs_as_separate_processes(grow_run) -> None:
     done, out = grow_run
     assert done.returncode == 0, done.stdout + done.stderr
@@ -135,15 +128,13 @@ def test_inspect_lists_channels(grow_run) -> None:
     assert total == len(read_messages(out / "log.mcap", skip_sim=False))
 
 
-def test_lockstep_is_reproducible(grow_run, tmp_path: Path) -> None:
+def test_lockstep_is_reproducible(grow_run, grow_local_run: Path, tmp_path: Path) -> None:
     """Same scenario and seed: the same messages at the same sim times, on either transport."""
     _, first = grow_run
     again = tmp_path / "again"
     done = run_polybot("run", GROW, "--transport", "zenoh", "--out", str(again), "--quiet")
     assert done.returncode == 0, done.stderr
-    local = tmp_path / "local"
-    done = run_polybot("run", GROW, "--transport", "local", "--out", str(local), "--quiet")
-    assert done.returncode == 0, done.stderr
+    local = grow_local_run
     a = read_messages(first / "log.mcap")
     b = read_messages(again / "log.mcap")
     c = read_messages(local / "log.mcap")
@@ -287,6 +278,13 @@ def test_sigkill_of_the_coordinator_elects_another_and_the_task_goes_on(tmp_path
     assert summary["mission"]["epoch"] == 2
     dead = next(p for p in summary["processes"] if p["module_id"] == 1)
     assert dead["exit_status"] == -9
+    # Each module's log keeps when it saw the loss: every module reruns identically, the
+    # killed one up to its last whole tick, module 2 through its election and new term.
+    from deploy.debug.rerun import rerun
+
+    for module in (1, 2, 3):
+        result = rerun(out, module)
+        assert result.identical, result.divergence and result.divergence.describe()
 
 
 def test_sigkill_of_the_coordinator_in_medium_range_and_the_docking_completes(

@@ -21,6 +21,7 @@ from bus.transport import Handle, SampleCallback, TokenCallback, Transport
 from bus.zenoh_config import ZenohSettings, build_config
 
 _log_initialised = False
+FLUSH_KEY = "polybot/@flush"   # queried by flush(); nobody answers it
 
 
 class _ZenohHandle(Handle):
@@ -123,6 +124,13 @@ class ZenohTransport(Transport):
         handle = _ZenohHandle(sub)
         self._handles.append(handle)
         return handle
+
+    def flush(self, timeout_s: float = 5.0) -> None:
+        """A query follows the puts down the same link: its final reply means the router
+        has them (a session closed with puts still queued drops them)."""
+        self._check_open()
+        for _ in self._session.get(f"{FLUSH_KEY}/{id(self)}", timeout=timeout_s):
+            pass
 
     def close(self) -> None:
         if self._closed:

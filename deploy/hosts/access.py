@@ -73,7 +73,8 @@ def role_rights(identity: str, robot: str) -> Rights:
     rights = Rights()
     if identity.startswith("module-"):
         k = int(identity.removeprefix("module-"))
-        rights.publish(*[t.keyexpr(robot, src=k) for t in TOPICS if t.plane is Plane.BUS],
+        rights.publish(*[t.keyexpr(robot, src=k) for t in TOPICS
+                         if t.plane in (Plane.BUS, Plane.DEBUG)],
                        DRIVE.key(robot, module=k))
         rights.hear(f"{r}/bus/**", SENSE.key(robot, module=k), SIM_STATUS.key(robot))
         rights.live(f"{r}/live/module/{k}", robot)

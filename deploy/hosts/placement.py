@@ -10,7 +10,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from bus.recorder import LOG_DESCRIPTION
 from deploy.flash import module_configs
+from deploy.log_meta import describe_run
 from deploy.hosts.manifest import Manifest
 from deploy.processes import ProcessSpec
 from physics.scenario import Scenario
@@ -20,12 +22,20 @@ LOCAL = "local"
 
 
 def process_specs(scenario: Scenario, mode: str, record: bool,
-                  scenario_path: str | None = None) -> list[ProcessSpec]:
-    """The recorder (if ``record``), one process per segment and the physics server."""
+                  scenario_path: str | None = None, wall_epoch: bool = False,
+                  robot_bus: str = "zenoh") -> list[ProcessSpec]:
+    """The recorder (if ``record``), one process per segment and the physics server.
+
+    The recorder carries the log's description (metadata, the scenario, every flash
+    image), so that the log describes its run wherever the recorder runs.
+    """
     specs: list[ProcessSpec] = []
+    configs = module_configs(scenario, lockstep=mode == "lockstep")
     if record:
-        specs.append(ProcessSpec("recorder", scenario.robot))
-    for config in module_configs(scenario, lockstep=mode == "lockstep"):
+        description = describe_run(scenario, "zenoh", mode, configs, wall_epoch, robot_bus)
+        specs.append(ProcessSpec("recorder", scenario.robot,
+                                 files={LOG_DESCRIPTION: description.to_json()}))
+    for config in configs:
         m = config.firmware.module_id
         specs.append(ProcessSpec("module", scenario.robot, m,
                                  files={f"flash/module-{m}.json": config.to_json()}))

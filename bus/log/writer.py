@@ -1,0 +1,144 @@
+"""The MCAP writer: channels with schemas, metadata, attachments, strict log-time order.
+
+It knows no message encoding: callers hand it bytes, a schema (name,
+encoding, data) and the log time. Messages from many processes reach the
+recorder slightly out of order (a supervisor's ACK of tick *k* arrives after
+tick *k + 1*'s traffic), so they wait in a small reorder window of log time
+and leave sorted; a message later than the window is written at the last
+written time (counted in :attr:`LogWriter.late`), so the file is always in
+strict log-time order. Metadata and attachments go first, before any
+message, so that a torn log still describes itself.
+"""
+
+from __future__ import annotations
+
+import heapq
+import threading
+import time
+from collections import Counter
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+from mcap.writer import CompressionType, Writer
+
+CHUNK_SIZE = 64 * 1024          # a killed run loses at most one chunk
+REORDER_WINDOW_NS = 2_000_000_000
+"""Log time a message may lag the newest one and still be sorted in (lockstep lags <= settle_s)."""
+MAX_HELD = 10_000               # never hold more messages than this, whatever their times
+
+
+@dataclass(frozen=True)
+class SchemaRef:
+    """A schema as MCAP stores it: ``name``, ``encoding`` (e.g. protobuf) and its bytes."""
+
+    name: str
+    encoding: str
+    data: bytes
+
+
+@dataclass(frozen=True)
+class Attachment:
+    """A file stored in the log (the resolved scenario, a flash image)."""
+
+    name: str
+    media_type: str
+    data: bytes
+
+
+@dataclass(order=True)
+class _Held:
+    log_time: int
+    arrival: int
+    channel_id: int = field(compare=False)
+    data: bytes = field(compare=False)
+    publish_time: int = field(compare=False)
+    sequence: int = field(compare=False)
+
+
+class LogWriter:
+    """One MCAP file, written in strict log-time order; thread-safe."""
+
+    def __init__(self, path: Path, *, metadata: dict[str, dict[str, str]] | None = None,
+                 attachments: Iterable[Attachment] = (), chunk_size: int = CHUNK_SIZE,
+                 window_ns: int = REORDER_WINDOW_NS, library: str = "polybot") -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh: IO[bytes] = open(self.path, "wb")
+        self._writer = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library=library)
+        for name, values in (metadata or {}).items():
+            self._writer.add_metadata(name, dict(values))
+        for a in attachments:
+            self._writer.add_attachment(create_time=time.time_ns(), log_time=0, name=a.name,
+                                        media_type=a.media_type, data=a.data)
+        self.window_ns = window_ns
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._held: list[_Held] = []
+        self._arrivals = 0
+        self._newest = 0
+        self._last_written = 0
+        self._lock = threading.Lock()
+        self.counts: Counter[str] = Counter()
+        self.late = 0
+        self.closed = False
+
+    def channel(self, topic: str, message_encoding: str, schema: SchemaRef | None = None,
+                metadata: dict[str, str] | None = None) -> int:
+        """The channel id of ``topic``, registered (with its schema) on first use."""
+        with self._lock:
+            return self._channel(topic, message_encoding, schema, metadata)
+
+    def _channel(self, topic: str, message_encoding: str, schema: SchemaRef | None,
+                 metadata: dict[str, str] | None) -> int:
+        cid = self._channels.get(topic)
+        if cid is not None:
+            return cid
+        sid = 0
+        if schema is not None:
+            sid = self._schemas.get(schema.name, 0)
+            if not sid:
+                sid = self._writer.register_schema(schema.name, schema.encoding, schema.data)
+                self._schemas[schema.name] = sid
+        cid = self._writer.register_channel(topic, message_encoding, sid, metadata or {})
+        self._channels[topic] = cid
+        return cid
+
+    def write(self, topic: str, log_time: int, data: bytes, message_encoding: str,
+              schema: SchemaRef | None = None, metadata: dict[str, str] | None = None) -> None:
+        """Log ``data`` on ``topic`` at ``log_time`` (ns); it leaves the window in time order."""
+        with self._lock:
+            if self.closed:
+                return
+            cid = self._channel(topic, message_encoding, schema, metadata)
+            seq = self.counts[topic]
+            self.counts[topic] += 1
+            self._arrivals += 1
+            heapq.heappush(self._held, _Held(log_time, self._arrivals, cid, data, time.time_ns(),
+                                             seq))
+            self._newest = max(self._newest, log_time)
+            while self._held and (self._held[0].log_time <= self._newest - self.window_ns
+                                  or len(self._held) > MAX_HELD):
+                self._emit(heapq.heappop(self._held))
+
+    def _emit(self, m: _Held) -> None:
+        log_time = m.log_time
+        if log_time < self._last_written:
+            self.late += 1
+            log_time = self._last_written
+        self._last_written = log_time
+        self._writer.add_message(m.channel_id, log_time=log_time, data=m.data,
+                                 publish_time=m.publish_time, sequence=m.sequence)
+
+    def close(self) -> None:
+        """Write what the window holds, then the summary. Idempotent."""
+        with self._lock:
+            if self.closed:
+                return
+            self.closed = True
+            while self._held:
+                self._emit(heapq.heappop(self._held))
+            self._writer.finish()
+            self._fh.close()
