@@ -38,6 +38,23 @@ def test_every_module_of_a_g3_run_reruns_identically(loop_runs) -> None:
         assert result.identical, result.divergence and result.divergence.describe()
 
 
+def test_a_run_over_can_reruns_identically(tmp_path: Path) -> None:
+    """The robot bus on CAN (python-can-remote, lockstep): the feed counts the module's
+    frames, feeds it its own frames as the bus gave them back, and compares what it sent as
+    it travelled (the frame codec's resolution, the bus's stamp)."""
+    from tests.conftest import TEST_SCENARIOS
+
+    out = tmp_path / "can"
+    done = run_polybot("run", str(TEST_SCENARIOS / "can_approach.toml"), "--transport", "can",
+                       "--out", str(out), "--quiet")
+    assert done.returncode in (0, 1), done.stdout + done.stderr
+    assert LogReader(out).metadata["polybot"]["robot_bus"] == "can"
+    for module in range(1, 8):
+        result = rerun(out, module)
+        assert result.identical, result.divergence and result.divergence.describe()
+        assert result.ticks > 400
+
+
 def test_a_changed_constant_diverges_at_the_tick_it_first_matters(grow_run, monkeypatch) -> None:
     """The coordinator re-syncs the IR slots every SYNC_PERIOD_S; change it, see where."""
     import coordinator.docking as docking

@@ -6,13 +6,19 @@ subscription it matches, synchronously, so the process handles its inputs
 in exactly the log's order; whatever the process publishes is kept in
 :attr:`RecordedTransport.sent` and, as on every real backend, delivered to
 its own matching subscriptions too. It does not care which transport carried
-the robot bus when the log was made: it only sees keys and bytes.
+the robot bus when the log was made: it only sees keys and bytes. A log
+whose robot bus was CAN (``framed``) differs in one way: a CAN controller
+hears its own frames back off the bus, so the module's own robot-bus
+messages are not looped back here (the recorded ones are fed, as the bus
+gave them), and :meth:`frames_sent` counts the frames they take.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
 
+from bus.can.codec import FrameEncoder
+from bus.catalogue import topic_of_key
 from bus.transport import Handle, SampleCallback, TokenCallback, Transport, keyexpr_matches
 
 
@@ -31,8 +37,12 @@ class RecordedTransport(Transport):
 
     backend = "recorded"
 
-    def __init__(self, tokens: Iterable[str] = ()) -> None:
+    def __init__(self, tokens: Iterable[str] = (), framed: bool = False, fd: bool = False
+                 ) -> None:
         self.tokens = list(tokens)
+        self.framed = framed
+        self._encoder = FrameEncoder(fd=fd) if framed else None
+        self._frames = 0
         self.sent: list[tuple[str, bytes]] = []
         self._subs: dict[int, tuple[str, SampleCallback]] = {}
         self._watchers: list[tuple[str, TokenCallback]] = []
@@ -59,7 +69,15 @@ class RecordedTransport(Transport):
     def publish(self, key: str, payload: bytes) -> None:
         payload = bytes(payload)
         self.sent.append((key, payload))
+        topic = topic_of_key(key)
+        if self._encoder is not None and topic is not None and topic.can is not None:
+            self._frames += len(self._encoder.encode(topic, topic.message.FromString(payload)))
+            return
         self.feed(key, payload)
+
+    def frames_sent(self) -> int:
+        """CAN frames the robot-bus messages sent so far took (``Drive.bus_frames`` counts them)."""
+        return self._frames
 
     def subscribe(self, keyexpr: str, callback: SampleCallback) -> Handle:
         sid, self._next = self._next, self._next + 1

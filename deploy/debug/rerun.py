@@ -24,7 +24,7 @@ from pathlib import Path
 
 from google.protobuf.message import DecodeError, Message
 
-from bus.catalogue import (DRIVE, LIVELINESS_SEEN, SENSE, SIM_STATUS, Plane,
+from bus.catalogue import (CAN_FRAME, DRIVE, LIVELINESS_SEEN, SENSE, SIM_STATUS, Plane,
                            Topic, liveliness_key, module_of_key, topic_of_key)
 from bus.errors import LogError
 from bus.log.reader import LogReader
@@ -134,8 +134,9 @@ def rerun(path: str | Path, module: int, until_s: float | None = None,
                        "rerun a run made with --mode lockstep")
     config = module_config(reader, module)
     robot = config.firmware.robot
-    transport = RecordedTransport(liveliness_key(robot, "module", m)
-                                  for m in config.firmware.robot_module_ids)
+    framed, fd = _on_can(reader, meta)
+    transport = RecordedTransport((liveliness_key(robot, "module", m)
+                                   for m in config.firmware.robot_module_ids), framed, fd)
     node = Node(transport, robot, module, inline=True, name=f"rerun {module}")
     runtime = ModuleRuntime(node, config)
     result = RerunResult(module)
@@ -161,7 +162,10 @@ def rerun(path: str | Path, module: int, until_s: float | None = None,
                 continue
             topic = topic_of_key(key)
             assert topic is not None
-            diff = _field_diff(topic, rec, new, process.ignore)
+            ignore = process.ignore
+            if framed and topic.can is not None:     # as it travelled: through the frame codec
+                new, ignore = as_on_can(topic, new), ignore | {"stamp_ns"}
+            diff = _field_diff(topic, rec, new, ignore)
             if diff is not None and (not first or stamp < first[0].stamp_ns):
                 first[:] = [Divergence(ticks.get(stamp, stamp // _period(meta)), stamp, key, diff)]
 
@@ -211,6 +215,8 @@ def rerun(path: str | Path, module: int, until_s: float | None = None,
             out = outputs[m.topic]
             out.recorded.append((stamp, m.data))
             compare(m.topic, out)
+            if framed and topic.can is not None:
+                step(m.topic, m.data)            # it heard its own frames back off the bus
         elif process.inputs(topic, key_module, msg.header.src, module):
             if topic is process.trigger:
                 pending = (m.topic, m.data, stamp)
@@ -224,8 +230,10 @@ def rerun(path: str | Path, module: int, until_s: float | None = None,
     # A torn log, or a module that died before the run ended, may have lost its last
     # tick's outputs: judge the counts up to the tick before it.
     died = bool(senses) and last_stamp > senses[-1] + _period(meta)
-    cutoff = (senses[-2] if (result.torn or died) and len(senses) > 1 else
-              senses[-1]) if senses else 0
+    # On CAN a tick's frames reach their receivers (the recorder too) a tick later, or
+    # later still on a busy bus: the run's last ticks' frames never did.
+    back = 3 if framed else 2 if result.torn or died else 1
+    cutoff = senses[-back] if len(senses) >= back else 0
     if until_ns is not None:
         cutoff = min(cutoff, until_ns)
     if first:
@@ -233,8 +241,10 @@ def rerun(path: str | Path, module: int, until_s: float | None = None,
     result.end_ns = cutoff
     for key, out in sorted(outputs.items()):
         compare(key, out)
-        rec = [s for s, _ in out.recorded if s <= cutoff]
-        new = [s for s, _ in out.new if s <= cutoff]
+        # On CAN the bus stamps a frame within its tick (after the tick's start): count whole
+        # ticks before the cutoff.
+        rec = [s for s, _ in out.recorded if s < cutoff or (not framed and s == cutoff)]
+        new = [s for s, _ in out.new if s < cutoff or (not framed and s == cutoff)]
         if len(rec) != len(new):
             i = min(len(rec), len(new))
             stamp = rec[i] if len(rec) > i else new[i]
@@ -245,6 +255,29 @@ def rerun(path: str | Path, module: int, until_s: float | None = None,
     result.divergence = first[0] if first else None
     result.wall_s = time.perf_counter() - wall0
     return result
+
+
+def _on_can(reader: LogReader, meta: dict[str, str]) -> tuple[bool, bool]:
+    """Whether the robot bus was CAN, and CAN FD (from the first recorded frame)."""
+    if meta.get("robot_bus", "") not in ("can", ""):
+        return False, False
+    for m in reader.messages(f"/{CAN_FRAME.plane.value}/{CAN_FRAME.path}$"):
+        return True, CAN_FRAME.message.FromString(m.data).fd
+    return False, False
+
+
+def as_on_can(topic: Topic, payload: bytes) -> bytes:
+    """A robot-bus message as its receivers get it off CAN: its fields at the layout's
+    resolution (the stamp is the bus's to give)."""
+    from bus.can.codec import FrameDecoder, FrameEncoder
+
+    decoder, decoded = FrameDecoder(), None
+    for frame in FrameEncoder().encode(topic, topic.message.FromString(payload)):
+        decoded = decoder.feed(frame.arbitration_id, frame.data) or decoded
+    if decoded is None:
+        return payload
+    decoded.message.header.schema = topic.message.FromString(payload).header.schema
+    return decoded.message.SerializeToString()
 
 
 def _period(meta: dict[str, str]) -> int:
