@@ -126,23 +126,26 @@ def slot_figures(seed: int = 5, sim_s: float = 30.0) -> dict:
     channel = uuid.uuid4().hex
     nodes = [Node(open_transport("local", channel=channel), sc.robot, i) for i in range(4)]
     overlaps: list[float] = []
+    # The bench plays the coordinator's part with the coordinator's (module 1's) identity:
+    # firmware acts only on its term's coordinator.
+    driver = Node(nodes[3].transport, sc.robot, 1, name="bench coordinator")
     try:
-        nodes[3].subscribe(IR_SAMPLES, lambda m, k: overlaps.append(m.header.stamp_ns / 1e9)
-                           if m.overlap else None)
+        driver.subscribe(IR_SAMPLES, lambda m, k: overlaps.append(m.header.stamp_ns / 1e9)
+                         if m.overlap else None)
         for config in module_configs(sc):
             ModuleRuntime(nodes[config.firmware.module_id], config)
         server = PhysicsServer(nodes[0], sc, "lockstep")
 
         def drive(tick: int) -> None:
-            nodes[3].stamp_ns = tick * server.period_ns
+            driver.stamp_ns = tick * server.period_ns
             if tick == 1:
                 for slot, module in enumerate((1, 2)):
-                    nodes[3].publish(SLOT_ASSIGN, pb.SlotAssign(
+                    driver.publish(SLOT_ASSIGN, pb.SlotAssign(
                         epoch=1, target_module=module, face=1, slot=slot, n_slots=8,
                         slot_us=8000), module=module)
             if tick == 2:
-                nodes[3].publish(SLOT_SYNC, pb.SlotSync(
-                    epoch=1, phase_us=(nodes[3].stamp_ns % 64_000_000) // 1000))
+                driver.publish(SLOT_SYNC, pb.SlotSync(
+                    epoch=1, phase_us=(driver.stamp_ns % 64_000_000) // 1000))
 
         server.on_tick = drive
         server.run()
