@@ -516,7 +516,7 @@ class Dock:
         if (yield from self._look()):
             self._end(pb.METHOD_INVERSE_KINEMATICS, "each face sees the other")
             return
-        # Spiral search (paper III-A): goals around the first, ring by ring.
+        # Spiral search (paper IV-A): goals around the first, ring by ring.
         for point in self._spiral():
             goal = self._plan(point)
             if not (yield from self._move_face(goal, required=False)):
