@@ -23,7 +23,9 @@ against each):
 from __future__ import annotations
 
 import importlib
+import threading
 from abc import ABC, abstractmethod
+from collections import deque
 from collections.abc import Callable
 from typing import Any, ClassVar
 
@@ -42,6 +44,51 @@ class Handle(ABC):
     @abstractmethod
     def undeclare(self) -> None:
         """End the declaration; calling it twice is harmless."""
+
+
+class CallbackHandle(Handle):
+    """A handle whose undeclare runs one callback, once."""
+
+    def __init__(self, undeclare: Callable[[], None]) -> None:
+        self._undeclare: Callable[[], None] | None = undeclare
+
+    def undeclare(self) -> None:
+        if self._undeclare is not None:
+            undeclare, self._undeclare = self._undeclare, None
+            undeclare()
+
+
+class DeliveryFifo:
+    """Runs posted deliveries one at a time, in the order they were posted.
+
+    A delivery that publishes (a callback answering from inside a callback)
+    queues the new delivery behind the ones already waiting instead of running
+    it nested, so every receiver sees causes before their effects.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._fifo: deque[Callable[[], None]] = deque()
+        self._draining = False
+
+    def post(self, event: Callable[[], None]) -> None:
+        with self._lock:
+            self._fifo.append(event)
+            if self._draining:
+                return
+            self._draining = True
+        try:
+            while True:
+                with self._lock:
+                    if not self._fifo:
+                        self._draining = False
+                        return
+                    event = self._fifo.popleft()
+                event()
+        except BaseException:
+            with self._lock:
+                self._draining = False
+            raise
 
 
 class Transport(ABC):

@@ -29,7 +29,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections import Counter, deque
+from collections import Counter
 from collections.abc import Callable
 
 import can
@@ -44,7 +44,8 @@ from bus.can.settings import CanSettings, open_bus
 from bus.catalogue import CAN_FRAME, SCHEMA_VERSION, Plane, Topic, topic_of_key
 from bus.errors import MalformedMessage, TransportError
 from bus.proto import polybot_pb2 as pb
-from bus.transport import Handle, SampleCallback, TokenCallback, Transport, keyexpr_matches
+from bus.transport import (DeliveryFifo, Handle, SampleCallback, TokenCallback, Transport,
+                           keyexpr_matches)
 
 log = logging.getLogger("polybot.can")
 
@@ -83,8 +84,7 @@ class CanTransport(Transport):
         self._subs: list[_Sub] = []
         self._routes: dict[str, list[_Sub]] = {}
         self._lock = threading.RLock()
-        self._fifo: deque[Callable[[], None]] = deque()
-        self._draining = False
+        self._post = DeliveryFifo().post
         self._sent = 0
         self._closed = False
         self._raw_key = CAN_FRAME.key(robot)
@@ -140,19 +140,24 @@ class CanTransport(Transport):
     # -- receiving ----------------------------------------------------------
     def _receive_loop(self) -> None:
         while not self._closed:
-            try:
-                msg = self._bus.recv(timeout=RECV_POLL_S)
-            except Exception as err:    # interfaces raise their own kinds (a closed websocket)
-                if self._closed:
-                    return
-                self.counters["receive_errors"] += 1
-                if self.counters["receive_errors"] == 1:
-                    log.warning("%s: CAN receive failed (%s); further failures are counted",
-                                self.name, str(err).splitlines()[0] if str(err) else type(err))
-                time.sleep(RECV_POLL_S)
-                continue
-            if msg is not None:
-                self._on_bus_message(msg)
+            self._receive_one(RECV_POLL_S)
+
+    def _receive_one(self, timeout: float) -> bool:
+        """Take one frame off the bus (or time out); False when the interface failed."""
+        try:
+            msg = self._bus.recv(timeout=timeout)
+        except Exception as err:    # interfaces raise their own kinds (a closed websocket)
+            if self._closed:
+                return False
+            self.counters["receive_errors"] += 1
+            if self.counters["receive_errors"] == 1:
+                log.warning("%s: CAN receive failed (%s); further failures are counted",
+                            self.name, str(err).splitlines()[0] if str(err) else type(err))
+            time.sleep(RECV_POLL_S)
+            return False
+        if msg is not None:
+            self._on_bus_message(msg)
+        return True
 
     def _on_bus_message(self, msg: can.Message) -> None:
         if msg.is_error_frame:
@@ -193,17 +198,7 @@ class CanTransport(Transport):
                 log.error("%s: %d frames counted for tick %d never came; going on without them",
                           self.name, missing, tick.tick)
                 break
-            try:
-                msg = self._bus.recv(timeout=min(left, RECV_POLL_S))
-            except Exception as err:    # interfaces raise their own kinds (a closed websocket)
-                self.counters["receive_errors"] += 1
-                if self.counters["receive_errors"] == 1:
-                    log.warning("%s: CAN receive failed (%s); further failures are counted",
-                                self.name, str(err).splitlines()[0] if str(err) else type(err))
-                time.sleep(RECV_POLL_S)
-                continue
-            if msg is not None:
-                self._on_bus_message(msg)
+            self._receive_one(min(left, RECV_POLL_S))
         with self._lock:
             done = self._release.release(tick)
             self.counters["frames_missing"] = self._release.missing
@@ -256,26 +251,6 @@ class CanTransport(Transport):
         if self.dropped[(topic, kind)] == 1:
             log.warning("%s: dropped a %s frame: %s (further ones are counted, not logged)",
                         self.name, topic, reason)
-
-    # -- delivery FIFO (as bus/backends/local.py) ----------------------------
-    def _post(self, event: Callable[[], None]) -> None:
-        with self._lock:
-            self._fifo.append(event)
-            if self._draining:
-                return
-            self._draining = True
-        try:
-            while True:
-                with self._lock:
-                    if not self._fifo:
-                        self._draining = False
-                        return
-                    event = self._fifo.popleft()
-                event()
-        except BaseException:
-            with self._lock:
-                self._draining = False
-            raise
 
     def _route(self, key: str) -> list[_Sub]:
         with self._lock:

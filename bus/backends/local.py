@@ -11,22 +11,12 @@ from __future__ import annotations
 
 import itertools
 import threading
-from collections import deque
 from collections.abc import Callable
 from typing import ClassVar
 
 from bus.errors import TransportError
-from bus.transport import Handle, SampleCallback, TokenCallback, Transport, keyexpr_matches
-
-
-class _LocalHandle(Handle):
-    def __init__(self, undeclare: Callable[[], None]) -> None:
-        self._undeclare: Callable[[], None] | None = undeclare
-
-    def undeclare(self) -> None:
-        if self._undeclare is not None:
-            undeclare, self._undeclare = self._undeclare, None
-            undeclare()
+from bus.transport import (CallbackHandle, DeliveryFifo, Handle, SampleCallback, TokenCallback,
+                           Transport, keyexpr_matches)
 
 
 class LocalHub:
@@ -50,29 +40,9 @@ class LocalHub:
         self._watchers: dict[int, tuple[str, TokenCallback]] = {}
         self._tokens: dict[str, int] = {}
         self._route_cache: dict[str, list[SampleCallback]] = {}
-        self._fifo: deque[Callable[[], None]] = deque()
-        self._draining = False
+        self._post = DeliveryFifo().post
 
     # -- delivery ---------------------------------------------------------
-    def _post(self, event: Callable[[], None]) -> None:
-        with self._lock:
-            self._fifo.append(event)
-            if self._draining:
-                return
-            self._draining = True
-        try:
-            while True:
-                with self._lock:
-                    if not self._fifo:
-                        self._draining = False
-                        return
-                    event = self._fifo.popleft()
-                event()
-        except BaseException:
-            with self._lock:
-                self._draining = False
-            raise
-
     def publish(self, key: str, payload: bytes) -> None:
         with self._lock:
             targets = self._route_cache.get(key)
@@ -149,7 +119,7 @@ class LocalTransport(Transport):
             raise TransportError("this local transport is closed; open a new one")
 
     def _keep(self, undeclare: Callable[[], None]) -> Handle:
-        handle = _LocalHandle(undeclare)
+        handle = CallbackHandle(undeclare)
         self._handles.append(handle)
         return handle
 

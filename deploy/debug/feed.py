@@ -15,21 +15,12 @@ gave them), and :meth:`frames_sent` counts the frames they take.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 
 from bus.can.codec import FrameEncoder
 from bus.catalogue import topic_of_key
-from bus.transport import Handle, SampleCallback, TokenCallback, Transport, keyexpr_matches
-
-
-class _Handle(Handle):
-    def __init__(self, undeclare: Callable[[], None]) -> None:
-        self._undeclare: Callable[[], None] | None = undeclare
-
-    def undeclare(self) -> None:
-        if self._undeclare is not None:
-            undeclare, self._undeclare = self._undeclare, None
-            undeclare()
+from bus.transport import (CallbackHandle, Handle, SampleCallback, TokenCallback, Transport,
+                           keyexpr_matches)
 
 
 class RecordedTransport(Transport):
@@ -88,10 +79,10 @@ class RecordedTransport(Transport):
             self._subs.pop(sid, None)
             self._routes.clear()
 
-        return _Handle(drop)
+        return CallbackHandle(drop)
 
     def declare_token(self, key: str) -> Handle:
-        return _Handle(lambda: None)
+        return CallbackHandle(lambda: None)
 
     def watch_tokens(self, keyexpr: str, callback: TokenCallback) -> Handle:
         for key in self.tokens:
@@ -99,7 +90,7 @@ class RecordedTransport(Transport):
                 callback(key, True)
         entry = (keyexpr, callback)
         self._watchers.append(entry)
-        return _Handle(lambda: self._watchers.remove(entry))
+        return CallbackHandle(lambda: self._watchers.remove(entry))
 
     def token_event(self, key: str, alive: bool) -> None:
         """A recorded liveliness change: tell every watcher of ``key``."""
