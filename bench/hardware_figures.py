@@ -22,7 +22,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from deploy.paper import latch_near_edge  # noqa: E402
 from physics import optics as o  # noqa: E402
-from physics.latch import CaptureModel, LatchState, MatingError, SmaLatch, SmaParams  # noqa: E402
+from physics.latch import CaptureModel, LatchState, SmaLatch, SmaParams  # noqa: E402
+from physics.parts.mating import MatingError  # noqa: E402
 
 MM, DEG = 1e-3, math.pi / 180
 

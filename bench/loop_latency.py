@@ -53,7 +53,7 @@ TIP = 7
 def coordinator(endpoint: str, ready: "mp.synchronize.Event", stop: "mp.synchronize.Event") -> None:
     """The docking task in medium range, stepping once per complete pair of IR sample sets."""
     from coordinator.docking import MEDIUM_END_GAP_M
-    from coordinator.kinematics import invert
+    from physics.parts.geometry import invert
     from modules.robot_bus import RobotBusPort
     from physics import optics as o
 
@@ -110,7 +110,7 @@ def approach(port: object) -> tuple[object, np.ndarray, np.ndarray]:
     the moving face 2 mm off centre).
     """
     from coordinator.docking import Dock
-    from coordinator.kinematics import transform
+    from physics.parts.geometry import transform
     from deploy.flash import module_configs
     from physics.scenario import load_scenario
 

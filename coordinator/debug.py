@@ -15,17 +15,14 @@ from collections.abc import Callable, Mapping
 import numpy as np
 
 from bus.proto import polybot_pb2 as pb
+from physics.parts.geometry import quat_from_matrix
 
 Send = Callable[[pb.CoordinatorDebug], None]
 
 
 def plate_pose(module_id: int, face: int, t: np.ndarray) -> pb.PlatePose:
     """A 4x4 pose as a ``PlatePose`` (position and unit quaternion)."""
-    r = t[:3, :3]
-    w = math.sqrt(max(0.0, 1.0 + r[0, 0] + r[1, 1] + r[2, 2])) / 2
-    x = math.copysign(math.sqrt(max(0.0, 1.0 + r[0, 0] - r[1, 1] - r[2, 2])) / 2, r[2, 1] - r[1, 2])
-    y = math.copysign(math.sqrt(max(0.0, 1.0 - r[0, 0] + r[1, 1] - r[2, 2])) / 2, r[0, 2] - r[2, 0])
-    z = math.copysign(math.sqrt(max(0.0, 1.0 - r[0, 0] - r[1, 1] + r[2, 2])) / 2, r[1, 0] - r[0, 1])
+    w, x, y, z = (float(v) for v in quat_from_matrix(t))
     return pb.PlatePose(module_id=module_id, face=face, px=float(t[0, 3]), py=float(t[1, 3]),
                         pz=float(t[2, 3]), qw=w, qx=x, qy=y, qz=z)
 

@@ -53,14 +53,15 @@ from bus.proto import polybot_pb2 as pb
 from bus.reasons import describe
 from coordinator import medium_range as mr
 from coordinator.debug import DebugChannel
-from coordinator.ir_readings import ReadingAssembler, offset_of
-from coordinator.kinematics import (DHChain, IKResult, invert, mated_pose, nearest_orientation,
-                                    quarter_rot_x, solve_ik, transform)
+from coordinator.ir_readings import ReadingAssembler
+from coordinator.kinematics import DHChain, IKResult, solve_ik
 from coordinator.memory import BusMemory
 from coordinator.topology import Topology
 from modules.config import FirmwareConfig
 from modules.robot_bus import RobotBusPort
 from physics import optics as o
+from physics.parts.geometry import invert, quarter_rot_x, transform, wrap_angle
+from physics.parts.mating import mated_pose, nearest_orientation, offset_of
 
 log = logging.getLogger("polybot.coordinator")
 
@@ -122,10 +123,6 @@ BACK_OFF_M = 0.030
 def _mm_deg(offset: np.ndarray) -> np.ndarray:
     """A 6-D offset in mm and degrees, for the debug log."""
     return np.round(offset * np.array([1e3, 1e3, 1e3, *(3 * [180 / math.pi])]), 3)
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 class PhaseFailed(Exception):
@@ -718,7 +715,7 @@ class Dock:
         """
         goal = o.aligned_offset(end_gap)
         d = goal - p
-        d[3:] = [_wrap(float(v)) for v in d[3:]]
+        d[3:] = [wrap_angle(float(v)) for v in d[3:]]
         if translation_only:
             d[3:] = 0.0
             goal[0] = max(end_gap, IR_GAP_BAND_M[0])

@@ -2,9 +2,9 @@
 
 The medium-range methods work in the optics convention: the offset of plate
 2 in plate 1's frame, aligned at ``<gap, 0, 0, pi, 0, 0>``
-(:func:`physics.optics.aligned_offset`). Here plate 1 is the target face and
+(:func:`physics.parts.mating.aligned_offset`). Here plate 1 is the target face and
 plate 2 the moving face. Two faces can mate in four orientations
-(:func:`coordinator.kinematics.mated_pose`, ``k`` quarter turns), and only
+(:func:`physics.parts.mating.mated_pose`, ``k`` quarter turns), and only
 ``k = 2`` is the optics' aligned pose; in the others the target plate is
 seen through a *virtual* frame turned ``(k - 2)`` quarter turns about its
 normal. The plate layouts are symmetric under those turns (G3: every
@@ -26,8 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from bus.proto import polybot_pb2 as pb
-from coordinator.kinematics import quarter_rot_x
 from physics import optics as o
+from physics.parts.geometry import quarter_rot_x
 
 Face = tuple[int, int]          # (module id, face)
 
@@ -59,15 +59,6 @@ def relabel(generation: str, quarter_turns: int) -> tuple[np.ndarray, np.ndarray
         raise ValueError(f"{generation} plates are not symmetric under {quarter_turns % 4} "
                          "quarter turns: their IR cannot guide a docking in that orientation")
     return e, d
-
-
-def offset_of(rel: np.ndarray) -> np.ndarray:
-    """The inverse of :func:`physics.optics.offset_transform`: 6-D offset of a 4x4 transform."""
-    r = rel[:3, :3]
-    beta = math.asin(max(-1.0, min(1.0, -float(r[1, 2]))))
-    gamma = math.atan2(float(r[1, 0]), float(r[1, 1]))
-    alpha = math.atan2(float(r[0, 2]), float(r[2, 2]))
-    return np.array([rel[0, 3], rel[1, 3], rel[2, 3], alpha, beta, gamma])
 
 
 @dataclass(frozen=True)

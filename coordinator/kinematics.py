@@ -24,12 +24,8 @@ MuJoCo geometry of ``physics/model.py``:
   *along* the chain and z along the first hinge axis: for a scenario chain,
   translation ``base_position`` and R = Rz(yaw) Ry(pitch) Rx(roll) of
   ``base_rpy``. (Plate A's own site faces backwards: ``base @ Rz(pi)``.)
-* **Mating convention.** Plate b mated on plate a in orientation k (0..3)
-  sits at ``T_a @ Tx(gap) @ Rx(k * 90 deg) @ Rz(pi)``, the same as
-  ``physics.latch.mated_transform``: origins coincide (gap 0), normals are
-  opposite, and k counts quarter turns about a's normal. The relation is
-  symmetric (the same k holds for a on b), and a chain's own connection of
-  twist alpha is exactly a mating in orientation k = alpha / 90.
+* **Mating convention.** :mod:`physics.parts.mating`: a chain's own
+  connection of twist alpha is exactly a mating in orientation k = alpha / 90.
 
 Inverse kinematics is Newton's method with an SVD of the Jacobian at each
 step (damped least squares, with small singular values truncated), see
@@ -44,6 +40,9 @@ from typing import Callable, Iterable, Literal, Sequence, Union
 
 import numpy as np
 
+from physics.parts.geometry import FLIP, invert, quarter_rot_x, rotation_vector, trans_x
+from physics.parts.mating import mated_pose
+
 Kind = Literal["segment", "node"]
 Mode = Literal["pose", "planar", "position"]
 Face = Union[str, tuple[str, int]]
@@ -52,179 +51,7 @@ Face = Union[str, tuple[str, int]]
 ``("a", j)`` / ``("b", j)`` for plate A / plate B of the j-th segment
 (joint index j, 0-based, in chain order)."""
 
-QUARTER = math.pi / 2
 _EYE4 = np.eye(4)
-
-
-# ---------------------------------------------------------------------------
-# Elementary transforms
-# ---------------------------------------------------------------------------
-
-def rot_x(angle: float) -> np.ndarray:
-    """4x4 rotation about x by ``angle`` radians."""
-    c, s = math.cos(angle), math.sin(angle)
-    t = np.eye(4)
-    t[1, 1], t[1, 2], t[2, 1], t[2, 2] = c, -s, s, c
-    return t
-
-
-def rot_y(angle: float) -> np.ndarray:
-    """4x4 rotation about y by ``angle`` radians."""
-    c, s = math.cos(angle), math.sin(angle)
-    t = np.eye(4)
-    t[0, 0], t[0, 2], t[2, 0], t[2, 2] = c, s, -s, c
-    return t
-
-
-def rot_z(angle: float) -> np.ndarray:
-    """4x4 rotation about z by ``angle`` radians."""
-    c, s = math.cos(angle), math.sin(angle)
-    t = np.eye(4)
-    t[0, 0], t[0, 1], t[1, 0], t[1, 1] = c, -s, s, c
-    return t
-
-
-def trans_x(distance: float) -> np.ndarray:
-    """4x4 translation along x."""
-    t = np.eye(4)
-    t[0, 3] = distance
-    return t
-
-
-def quarter_rot_x(alpha_deg: int) -> np.ndarray:
-    """Rx(alpha) for alpha a multiple of 90 degrees, with exact 0/1 entries.
-
-    Exact entries keep twisted chains free of 1e-17 cross terms (MuJoCo's
-    normalised quarter-turn quaternions are exact to rounding too).
-    """
-    k = (alpha_deg // 90) % 4
-    c, s = ((1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0))[k]
-    t = np.eye(4)
-    t[1, 1], t[1, 2], t[2, 1], t[2, 2] = c, -s, s, c
-    return t
-
-
-FLIP = rot_z(math.pi)
-FLIP[:2, :2] = [[-1.0, 0.0], [0.0, -1.0]]   # exact: x -> -x, y -> -y
-"""Rz(pi): turns a link frame at a plate into that plate's face frame when it faces back."""
-
-
-def transform(position: Sequence[float] = (0.0, 0.0, 0.0),
-              rpy: Sequence[float] = (0.0, 0.0, 0.0)) -> np.ndarray:
-    """4x4 pose from a position and roll, pitch, yaw (radians): R = Rz(yaw) Ry(pitch) Rx(roll).
-
-    This is the scenario's ``base_position`` / ``base_rpy`` convention.
-    """
-    t = rot_z(rpy[2]) @ rot_y(rpy[1]) @ rot_x(rpy[0])
-    t[:3, 3] = position
-    return t
-
-
-def rpy_from_matrix(rot: np.ndarray) -> tuple[float, float, float]:
-    """(roll, pitch, yaw) of a rotation matrix, R = Rz(yaw) Ry(pitch) Rx(roll); pitch in [-pi/2, pi/2]."""
-    pitch = math.asin(max(-1.0, min(1.0, -float(rot[2, 0]))))
-    if abs(float(rot[2, 0])) < 1.0 - 1e-12:
-        roll = math.atan2(float(rot[2, 1]), float(rot[2, 2]))
-        yaw = math.atan2(float(rot[1, 0]), float(rot[0, 0]))
-    else:  # gimbal lock: only roll - yaw (or roll + yaw) is defined; put it all in yaw
-        roll = 0.0
-        yaw = math.atan2(-float(rot[0, 1]), float(rot[1, 1]))
-    return roll, pitch, yaw
-
-
-def invert(t: np.ndarray) -> np.ndarray:
-    """Inverse of a rigid 4x4 transform."""
-    out = np.eye(4)
-    rt = t[:3, :3].T
-    out[:3, :3] = rt
-    out[:3, 3] = -rt @ t[:3, 3]
-    return out
-
-
-def rotation_vector(rot: np.ndarray) -> np.ndarray:
-    """Axis times angle (radians, in [0, pi]) of a rotation matrix: the SO(3) logarithm.
-
-    Pure-Python arithmetic on the nine entries: for a 3x3 matrix this is
-    several times faster than numpy calls, and it runs at every Newton step.
-    """
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = rot.tolist()
-    wx, wy, wz = r21 - r12, r02 - r20, r10 - r01          # 2 sin(angle) * axis
-    cos = max(-1.0, min(1.0, (r00 + r11 + r22 - 1.0) * 0.5))
-    sin2 = math.sqrt(wx * wx + wy * wy + wz * wz)          # 2 sin(angle)
-    angle = math.atan2(0.5 * sin2, cos)
-    if angle < 1e-9:
-        return np.array([0.5 * wx, 0.5 * wy, 0.5 * wz])
-    if cos > -0.5:                                         # angle < 120 deg: axis from the skew part
-        f = angle / sin2
-        return np.array([wx * f, wy * f, wz * f])
-    # Near pi the skew part vanishes: take the axis from the symmetric part,
-    # (R + R^T)/2 - cos I = (1 - cos) a a^T, using its largest diagonal entry.
-    one_c = 1.0 - cos
-    d = (r00 - cos, r11 - cos, r22 - cos)
-    k = max(range(3), key=lambda i: d[i])
-    s = ((r00 - cos, 0.5 * (r01 + r10), 0.5 * (r02 + r20)),
-         (0.5 * (r01 + r10), r11 - cos, 0.5 * (r12 + r21)),
-         (0.5 * (r02 + r20), 0.5 * (r12 + r21), r22 - cos))[k]
-    norm = math.sqrt(max(d[k], 1e-300) * one_c)
-    axis = np.array([s[0], s[1], s[2]]) / norm
-    if axis[0] * wx + axis[1] * wy + axis[2] * wz < 0.0:  # the skew part gives the sign
-        axis = -axis
-    return axis * angle
-
-
-def mated_pose(t_other: np.ndarray, orientation: int = 0, gap: float = 0.0) -> np.ndarray:
-    """Pose a face must take to mate with face ``t_other`` in ``orientation`` k, ``gap`` apart.
-
-    ``t_other @ Tx(gap) @ Rx(k * 90 deg) @ Rz(pi)``: the faces' origins coincide
-    (at gap 0) and their outward normals (x) are opposite; k counts quarter
-    turns about ``t_other``'s normal. Same as ``physics.latch.mated_transform``.
-    Symmetric: ``mated_pose(mated_pose(T, k), k) == T``.
-    """
-    m = quarter_rot_x(90 * (orientation % 4)) @ FLIP
-    m[0, 3] = gap
-    return t_other @ m
-
-
-def nearest_orientation(t_face: np.ndarray, t_other: np.ndarray) -> int:
-    """The mating orientation k (0..3) closest to the faces' current relative roll."""
-    rel = t_other[:3, :3].T @ t_face[:3, :3] @ FLIP[:3, :3].T   # ~ Rx(k * 90 deg)
-    twist = math.atan2(float(rel[2, 1] - rel[1, 2]), float(rel[1, 1] + rel[2, 2]))
-    return int(round(twist / QUARTER)) % 4
-
-
-def face_offset(t_face: np.ndarray, t_target: np.ndarray) -> np.ndarray:
-    """6-D offset (x, y, z, roll, pitch, yaw) of ``t_face`` in the frame of ``t_target``.
-
-    Translation in metres along the target's axes (x: its normal), angles in
-    radians with R = Rz(yaw) Ry(pitch) Rx(roll) of the face's rotation in the
-    target frame. Zero when the face is at the target, e.g. at
-    ``mated_pose(other, k)``; :func:`pose_from_offset` is the inverse map, so
-    ``t_face == t_target @ pose_from_offset(face_offset(t_face, t_target))``.
-    """
-    rel = invert(t_target) @ t_face
-    roll, pitch, yaw = rpy_from_matrix(rel[:3, :3])
-    return np.array([rel[0, 3], rel[1, 3], rel[2, 3], roll, pitch, yaw])
-
-
-def pose_from_offset(offset: Sequence[float]) -> np.ndarray:
-    """4x4 transform of a 6-D offset (x, y, z, roll, pitch, yaw), the inverse of :func:`face_offset`."""
-    return transform(offset[:3], offset[3:6])
-
-
-def incremental_goal(t: np.ndarray, t_o: np.ndarray | Sequence[float]) -> np.ndarray:
-    """The paper's T_g = T . T_o: the goal for a small move by T_o in the face's own frame.
-
-    ``t_o`` is a 4x4 transform or a 6-D offset (x, y, z, roll, pitch, yaw). To
-    move a face at T onto a target, T_o = T^-1 T_target, i.e.
-    ``invert(pose_from_offset(face_offset(T, T_target)))``; a fraction of it
-    gives the paper's small incremental steps.
-    """
-    arr = np.asarray(t_o, dtype=float)
-    if arr.shape == (6,):
-        arr = pose_from_offset(arr)
-    if arr.shape != (4, 4):
-        raise ValueError(f"T_o must be a 4x4 transform or a 6-D offset, got shape {arr.shape}")
-    return t @ arr
 
 
 # ---------------------------------------------------------------------------

@@ -223,7 +223,8 @@ def latch_near_edge(presses: int, wiggles: int = 5) -> dict[str, Any]:
     a single press at the edge jams with probability 0.7, each wiggle is a new
     chance), not anything the paper measured.
     """
-    from physics.latch import CaptureParams, Connector, MatingError, PinState
+    from physics.latch import CaptureParams, Connector, PinState
+    from physics.parts.mating import MatingError
 
     dt = 0.02
     edge = MatingError.ideal(lateral_m=EDGE_LATERAL_MM * MM, tilt_rad=EDGE_TILT_DEG * DEG)

@@ -89,7 +89,8 @@ def _scenario(summary: dict[str, Any]) -> Any:
 # ------------------------------------------------------------ distance plot
 def face_track(run: RunLog) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(time s, face distance mm, face angle deg) of the docking faces, from the truth."""
-    from physics.latch import PlatePose, matrix_from_quat, mating_error
+    from physics.parts.geometry import matrix_from_quat
+    from physics.parts.mating import PlatePose, mating_error
 
     if not run.summary.get("phases"):
         raise PolybotError(f"{run.folder}: the run has no docking phases to plot")
@@ -189,7 +190,7 @@ class Posed:
         self.camera = mujoco.MjvCamera()
 
     def pose(self, truth: Any) -> None:
-        from physics.latch import matrix_from_quat, quat_from_matrix
+        from physics.parts.geometry import matrix_from_quat, quat_from_matrix
 
         for j in truth.joints:
             if j.module_id in self.index.joint_qpos:

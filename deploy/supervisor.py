@@ -21,13 +21,14 @@ from bus.node import Node
 from bus.proto import polybot_pb2 as pb
 from bus.reasons import PHASES as PHASE_NAMES
 from bus.reasons import describe, describe_wait, reason_name
-from coordinator.kinematics import face_offset, mated_pose, nearest_orientation
 from coordinator.topology import Contact, Topology
 from deploy import judge
 from deploy.judge import Check, DockState
 from deploy.progress import Progress
-from physics.latch import PlatePose, matrix_from_quat, mating_error
 from physics.model import frame_pose
+from physics.parts.geometry import matrix_from_quat
+from physics.parts.mating import (PlatePose, face_offset, mated_pose, mating_error,
+                                  nearest_orientation)
 from physics.plates import bolted_pairs
 from physics.scenario import Scenario
 

@@ -21,10 +21,11 @@ import mujoco
 import numpy as np
 
 from bus.proto import polybot_pb2 as pb
-from physics.latch import (CaptureModel, Connector, ConnectorStatus, PinState, SmaLatch, make_latch,
-                           mated_rotation, mating_error)
+from physics.latch import (CaptureModel, Connector, ConnectorStatus, PinState, SmaLatch,
+                           make_latch)
 from physics.model import ModelIndex, mount_weld_name
 from physics.optics import intensity_matrix
+from physics.parts.mating import PlatePose, mated_rotation, mating_error
 from physics.plates import Plate, bolted_pairs, candidate_pairs, plate_body, plate_site
 from physics.scenario import Scenario
 from physics.weld import WeldManager, body_geoms, normal_force_between, weld_name
@@ -102,9 +103,7 @@ class ConnectorBank:
         for a, b, _ in bolted_pairs(scenario):
             self.bolted[a], self.bolted[b] = b, a
 
-    def _pose(self, plate: Plate):
-        from physics.latch import PlatePose
-
+    def _pose(self, plate: Plate) -> PlatePose:
         sid = self.index.plate_sites[plate]
         return PlatePose.of(self.data.site_xpos[sid], self.data.site_xmat[sid])
 

@@ -3,12 +3,8 @@
 This module knows nothing about the bus or MuJoCo. It answers four questions
 for the physics server, every control tick:
 
-1. **Mating geometry** (:func:`mating_error`): how far two plates are from
-   being mated: lateral offset in the plate plane, gap along the normal,
-   tilt, and roll error to the *nearest* of the four mating orientations
-   (the plates are hermaphroditic and mate at 90 degree steps, paper III).
-   :func:`mated_transform` gives the seated relative pose for orientation k,
-   which is what the weld constraint is set to (``physics.weld``).
+1. **Mating geometry** lives in :mod:`physics.parts.mating` (how far two
+   plates are from being mated, the seated pose of each orientation).
 2. **Capture** (:class:`CaptureModel`, :class:`PinSet`): do the pins go into
    the chamfered holes (lateral <= 3 mm and rotation <= 8 degrees, paper III),
    and do they seat or jam? Jamming is a seeded statistical model (a numpy
@@ -24,15 +20,7 @@ for the physics server, every control tick:
    stepped once per control tick; it says when the plates are held (weld
    on), when they are free again and when they have separated (released).
 
-Frames. A plate frame has x = outward normal; y and z lie in the plate. The
-relative pose of plate b seen from plate a, mated in orientation k, is
-
-    R_k = Rx(k * 90 deg) @ Rz(180 deg),   origin of b at (gap, 0, 0) in a,
-
-so k = 0 is the pose of plate B of one segment against plate A of the next
-when the connection's DH alpha is 0 (``physics/model.py``), and in general
-k = alpha / 90 deg for such a pair. The definition is symmetric: the
-orientation of (b, a) equals that of (a, b).
+Frames and the mating orientations: :mod:`physics.parts.mating`.
 
 Every figure has its source next to it: the paper's words where it gives
 them, "assumed" otherwise. Everything is deterministic given the rng.
@@ -43,192 +31,11 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import numpy as np
 
 from physics import bounds
-
-QUARTER_TURN = math.pi / 2
-
-# --------------------------------------------------------------------------
-# Rotation helpers (quaternions are (w, x, y, z), MuJoCo's order)
-# --------------------------------------------------------------------------
-
-
-def rot_x(angle: float) -> np.ndarray:
-    """Rotation matrix about x by ``angle`` radians."""
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
-def rot_y(angle: float) -> np.ndarray:
-    """Rotation matrix about y by ``angle`` radians."""
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def rot_z(angle: float) -> np.ndarray:
-    """Rotation matrix about z by ``angle`` radians."""
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def quat_from_matrix(rot: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) of a rotation matrix, with w >= 0."""
-    m = np.asarray(rot, dtype=float).reshape(3, 3)
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    if tr > 0.0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        q = np.array([0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s,
-                      (m[1, 0] - m[0, 1]) / s])
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = np.array([(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s,
-                      (m[0, 2] + m[2, 0]) / s])
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = np.array([(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s,
-                      (m[1, 2] + m[2, 1]) / s])
-    else:
-        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = np.array([(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s,
-                      (m[1, 2] + m[2, 1]) / s, 0.25 * s])
-    q /= np.linalg.norm(q)
-    return -q if q[0] < 0 else q
-
-
-def matrix_from_quat(quat: Sequence[float]) -> np.ndarray:
-    """Rotation matrix of a quaternion (w, x, y, z); need not be normalised."""
-    w, x, y, z = np.asarray(quat, dtype=float) / np.linalg.norm(quat)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
-
-
-def rotation_angle(rot: np.ndarray) -> float:
-    """Angle (radians, 0..pi) of a rotation matrix."""
-    c = (np.trace(rot) - 1.0) / 2.0
-    return float(math.acos(max(-1.0, min(1.0, c))))
-
-
-def _wrap(angle: float) -> float:
-    """Wrap an angle to [-pi, pi)."""
-    return (angle + math.pi) % (2 * math.pi) - math.pi
-
-
-# --------------------------------------------------------------------------
-# 1. Mating geometry
-# --------------------------------------------------------------------------
-
-FLIP = rot_z(math.pi)
-"""Plate b's frame in plate a's when face to face in orientation 0: x -> -x, y -> -y."""
-
-
-@dataclass(frozen=True)
-class PlatePose:
-    """World pose of a plate frame (x = outward normal), e.g. a MuJoCo plate site."""
-
-    position: np.ndarray   # (3,) metres, world
-    rotation: np.ndarray   # (3, 3), columns are the plate axes in world coordinates
-
-    @classmethod
-    def of(cls, position: Sequence[float], rotation: Sequence[float] | np.ndarray) -> "PlatePose":
-        """Build from a position and a 3x3 (or flat 9, like ``data.site_xmat``) rotation."""
-        return cls(np.array(position, dtype=float).reshape(3),
-                   np.array(rotation, dtype=float).reshape(3, 3))
-
-    @property
-    def normal(self) -> np.ndarray:
-        """Outward normal in world coordinates."""
-        return self.rotation[:, 0]
-
-    def transform(self) -> np.ndarray:
-        """4x4 homogeneous transform world <- plate."""
-        t = np.eye(4)
-        t[:3, :3] = self.rotation
-        t[:3, 3] = self.position
-        return t
-
-
-def mated_rotation(orientation: int) -> np.ndarray:
-    """Rotation of plate b's frame in plate a's frame when mated in ``orientation`` (0..3)."""
-    return rot_x((orientation % 4) * QUARTER_TURN) @ FLIP
-
-
-def mated_transform(orientation: int, gap_m: float = 0.0) -> np.ndarray:
-    """4x4 transform plate a <- plate b when mated in ``orientation``, ``gap_m`` apart.
-
-    ``gap_m = 0`` is the seated pose (plate faces touching, pin axes coaxial):
-    the pose a weld holds (``physics.weld.WeldManager.activate``).
-    """
-    t = np.eye(4)
-    t[:3, :3] = mated_rotation(orientation)
-    t[0, 3] = gap_m
-    return t
-
-
-def seated_pose(a: PlatePose, orientation: int, gap_m: float = 0.0) -> PlatePose:
-    """World pose plate b would have if mated to ``a`` in ``orientation``, ``gap_m`` apart."""
-    t = a.transform() @ mated_transform(orientation, gap_m)
-    return PlatePose(t[:3, 3].copy(), t[:3, :3].copy())
-
-
-@dataclass(frozen=True)
-class MatingError:
-    """How far plate b is from being mated with plate a (all in plate a's frame).
-
-    ``gap_m`` is positive when the plates are apart (negative: interpenetrating,
-    as soft contacts do a little). ``tilt_rad`` is the angle between b's normal
-    and a's reversed normal. ``roll_rad`` is the signed twist about a's normal
-    away from the nearest orientation ``orientation`` (in [-45, 45) degrees).
-    """
-
-    offset_m: np.ndarray       # (3,) origin of b in a's frame: (gap, y, z)
-    gap_m: float
-    lateral_m: float           # |(y, z)|
-    tilt_rad: float
-    roll_rad: float
-    orientation: int           # nearest of the four mating orientations, 0..3
-    roll_total_rad: float      # full twist about a's normal, in [-pi, pi)
-
-    @property
-    def rotation_rad(self) -> float:
-        """The larger of tilt and |roll error| (what the 8 degree limit applies to)."""
-        return max(self.tilt_rad, abs(self.roll_rad))
-
-    @classmethod
-    def ideal(cls, orientation: int = 0, gap_m: float = 0.0, lateral_m: float = 0.0,
-              tilt_rad: float = 0.0, roll_rad: float = 0.0) -> "MatingError":
-        """An error with the given components (for tests and the stateless press model)."""
-        k = orientation % 4
-        return cls(np.array([gap_m, lateral_m, 0.0]), gap_m, lateral_m, tilt_rad, roll_rad, k,
-                   _wrap(k * QUARTER_TURN + roll_rad))
-
-
-def mating_error(a: PlatePose, b: PlatePose) -> MatingError:
-    """Mating error of plate b against plate a, and the nearest of the four orientations.
-
-    Roll is the twist of the swing-twist decomposition of R_rel @ Rz(180)^T
-    about a's normal (x), so it is well defined for any tilt below 180 degrees.
-    """
-    rel_rot = a.rotation.T @ b.rotation
-    offset = a.rotation.T @ (b.position - a.position)
-    # Tilt: angle between b's normal and a's reversed normal.
-    n_b = rel_rot[:, 0]
-    tilt = math.acos(max(-1.0, min(1.0, -float(n_b[0]))))
-    q = quat_from_matrix(rel_rot @ FLIP.T)
-    twist = _wrap(2.0 * math.atan2(q[1], q[0])) if abs(q[0]) + abs(q[1]) > 1e-12 else 0.0
-    k = int(round(twist / QUARTER_TURN)) % 4
-    roll = _wrap(twist - k * QUARTER_TURN)
-    if roll >= math.pi / 4:            # exactly half way: keep roll in [-45, 45)
-        roll -= QUARTER_TURN
-        k = (k + 1) % 4
-    return MatingError(offset, float(offset[0]), float(math.hypot(offset[1], offset[2])),
-                       float(tilt), float(roll), k, float(twist))
-
+from physics.parts.mating import MatingError
 
 # --------------------------------------------------------------------------
 # 2. Capture: chamfered holes, pointed pins, jamming and wiggling

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from physics.latch import matrix_from_quat
+from physics.parts.geometry import matrix_from_quat, quat_from_rpy, quat_mul
 from physics.plates import candidate_pairs, plate_body, plate_site
 from physics.scenario import Chain, Scenario
 from physics.variation import connection_slop
@@ -35,19 +35,6 @@ ALL_GROUPS = 0x7FFFFFFF
 # would: at 90 degrees its side stands W/2 = 35 mm out, the plate only L/2 =
 # 30 mm on G2). Collision shells are this much inside the plate plane.
 SHELL_CLEARANCE_M = 0.003
-
-
-def rpy_quat(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """Quaternion (w, x, y, z) of R = Rz(yaw) Ry(pitch) Rx(roll), angles in radians."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return np.array([
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    ])
 
 
 def _fmt(values: np.ndarray | tuple[float, ...] | list[float]) -> str:
@@ -157,21 +144,14 @@ def _contact_pairs(scenario: Scenario) -> str:
     return f"<contact>{''.join(pairs)}</contact>" if pairs else ""
 
 
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
-
-
 def frame_pose(chain: Chain) -> tuple[np.ndarray, np.ndarray]:
     """Where a chain's frame really is: (position, quaternion w x y z), the declared base
     moved by the chain's frame error (expressed in the declared base's axes)."""
-    declared = rpy_quat(*(math.radians(v) for v in chain.base_rpy_deg))
-    err_q = rpy_quat(*(math.radians(v) for v in chain.frame_error_rpy_deg))
+    declared = quat_from_rpy(*(math.radians(v) for v in chain.base_rpy_deg))
+    err_q = quat_from_rpy(*(math.radians(v) for v in chain.frame_error_rpy_deg))
     position = (np.asarray(chain.base_position)
                 + matrix_from_quat(declared) @ np.asarray(chain.frame_error_position))
-    return position, _quat_mul(declared, err_q)
+    return position, quat_mul(declared, err_q)
 
 
 def _chain_xml(chain: Chain, slops: list, L: float, W: float, H: float, P: float, t: float,
@@ -205,7 +185,7 @@ def _chain_xml(chain: Chain, slops: list, L: float, W: float, H: float, P: float
             q, pos = _fmt(q_alpha), "0 0 0"
         else:       # the interface plates' mechanical slop (physics/variation.py)
             slop = slops[i]
-            q = _fmt(_quat_mul(q_alpha, rpy_quat(*slop.rpy_rad)))
+            q = _fmt(quat_mul(q_alpha, quat_from_rpy(*slop.rpy_rad)))
             pos = _fmt((along + slop.offset_m[0], slop.offset_m[1], slop.offset_m[2]))
         if link.kind == "node":
             node_count += 1

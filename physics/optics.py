@@ -41,67 +41,17 @@ from functools import lru_cache
 
 import numpy as np
 
+from physics.parts.geometry import Pose, as_transform
+from physics.parts.mating import aligned_offset, offset_transform  # noqa: F401  (moved; next commit)
+
 ADC_MAX = 1023
 """Full scale of the A/D converter. The paper (III-B) names the MPC555's queued A/D but not
 its width; 10 bits is assumed (the MPC555's QADC64 converts to 10 bits)."""
-
-Pose = np.ndarray | tuple[np.ndarray, np.ndarray]
-"""A plate's world pose: a 4x4 homogeneous transform or ``(position, rotation matrix)``."""
 
 Occluded = Callable[[np.ndarray, np.ndarray], bool]
 """``occluded(p_from, p_to)``: True when something blocks the world segment between them."""
 
 GENERATION_NAMES = ("G2", "G3")
-
-
-# --------------------------------------------------------------------------- geometry
-
-def as_transform(pose: Pose) -> np.ndarray:
-    """Return ``pose`` as a float 4x4 (or batched ``(..., 4, 4)``) homogeneous transform."""
-    if isinstance(pose, tuple):
-        pos, rot = (np.asarray(p, dtype=float) for p in pose)
-        out = np.zeros(rot.shape[:-2] + (4, 4))
-        out[..., :3, :3] = rot
-        out[..., :3, 3] = pos
-        out[..., 3, 3] = 1.0
-        return out
-    out = np.asarray(pose, dtype=float)
-    if out.shape[-2:] != (4, 4):
-        raise ValueError(f"a pose is a 4x4 transform or (position, rotation), got shape {out.shape}")
-    return out
-
-
-def _rot(axis: int, angle: np.ndarray) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    out = np.zeros(np.shape(angle) + (3, 3))
-    i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    out[..., axis, axis] = 1.0
-    out[..., i, i] = c
-    out[..., j, j] = c
-    out[..., i, j] = -s
-    out[..., j, i] = s
-    return out
-
-
-def offset_transform(offset: Sequence[float] | np.ndarray) -> np.ndarray:
-    """Transform of plate 2's frame in plate 1's frame for a 6-D offset (see module doc).
-
-    ``offset`` is ``(x, y, z, alpha, beta, gamma)`` or a batch ``(..., 6)``;
-    returns ``(4, 4)`` or ``(..., 4, 4)``: ``Trans(x, y, z) Ry(alpha) Rx(beta) Rz(gamma)``.
-    """
-    p = np.asarray(offset, dtype=float)
-    if p.shape[-1] != 6:
-        raise ValueError(f"an offset has 6 components (x, y, z, alpha, beta, gamma), got {p.shape}")
-    out = np.zeros(p.shape[:-1] + (4, 4))
-    out[..., :3, :3] = _rot(1, p[..., 3]) @ _rot(0, p[..., 4]) @ _rot(2, p[..., 5])
-    out[..., :3, 3] = p[..., :3]
-    out[..., 3, 3] = 1.0
-    return out
-
-
-def aligned_offset(gap: float) -> np.ndarray:
-    """Offset of two plates centred and facing each other ``gap`` metres apart: ``<gap,0,0,pi,0,0>``."""
-    return np.array([gap, 0.0, 0.0, math.pi, 0.0, 0.0])
 
 
 # --------------------------------------------------------------------------- layouts

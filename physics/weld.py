@@ -5,7 +5,7 @@ Every candidate plate pair gets a weld declared in the model XML, inactive
 :class:`WeldManager` switches them on and off through ``data.eq_active``
 and sets the held relative pose in ``model.eq_data``, always to the *seated*
 pose in the nearest of the four mating orientations
-(``physics.latch.mated_transform``), so the plates snap into the mated pose
+(``physics.parts.mating.mated_transform``), so the plates snap into the mated pose
 rather than keeping whatever slightly-off pose they had. The state lives in
 Python, so :meth:`WeldManager.reapply` restores it after a recompile.
 
@@ -35,8 +35,8 @@ from typing import Iterable, Sequence
 import mujoco
 import numpy as np
 
-from physics.latch import (PlatePose, mated_rotation, mating_error, matrix_from_quat,
-                           quat_from_matrix, rotation_angle)
+from physics.parts.geometry import matrix_from_quat, quat_from_matrix, rotation_angle
+from physics.parts.mating import PlatePose, mated_rotation, mating_error
 
 WELD_PREFIX = "weld__"
 WELD_SOLREF = (0.004, 1.0)

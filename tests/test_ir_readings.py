@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from bus.proto import polybot_pb2 as pb
-from coordinator.ir_readings import ReadingAssembler, offset_of, relabel
-from coordinator.kinematics import mated_pose, transform
+from coordinator.ir_readings import ReadingAssembler, relabel
+from physics.parts.geometry import transform
+from physics.parts.mating import mated_pose, offset_of
 from physics import optics as o
 
 

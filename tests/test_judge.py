@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from bus.proto import polybot_pb2 as pb
-from coordinator.kinematics import mated_pose, transform
 from deploy.supervisor import Supervisor
-from physics.latch import quat_from_matrix
+from physics.parts.geometry import quat_from_matrix, transform
+from physics.parts.mating import mated_pose
 from physics.model import frame_pose
 from physics.scenario import load_scenario
 from tests.conftest import SCENARIOS

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from coordinator import kinematics as kin
-from coordinator.kinematics import (FLIP, ChainLink, DHChain, IKOptions, face_offset,
-                                    incremental_goal, invert, mated_pose, nearest_orientation,
-                                    pose_from_offset, rot_x, rot_z, rotation_vector, solve_ik,
-                                    solve_loop, trans_x, transform)
-from physics.latch import PlatePose, mated_transform, mating_error
+from coordinator.kinematics import ChainLink, DHChain, IKOptions, solve_ik, solve_loop
+from physics.parts.geometry import FLIP, invert, rot_x, rot_z, rotation_vector, trans_x, transform
+from physics.parts.mating import (PlatePose, face_offset, incremental_goal, mated_pose,
+                                  mated_transform, mating_error, nearest_orientation,
+                                  pose_from_offset)
 from physics.model import build_model
 from physics.scenario import parse_scenario
 

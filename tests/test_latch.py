@@ -8,31 +8,40 @@ import mujoco
 import numpy as np
 import pytest
 
-from physics.latch import (CaptureModel, Connector, LatchState, MatingError,
-                           PassiveLatch, PinSet, PinState, PlatePose, SmaLatch, SmaParams,
-                           make_latch, mated_rotation, mating_error, rot_x, rot_y, rot_z,
-                           seated_pose)
+from physics.latch import (CaptureModel, Connector, LatchState, PassiveLatch, PinSet, PinState,
+                           SmaLatch, SmaParams, make_latch)
+from physics.parts import geometry
+from physics.parts.mating import (MatingError, PlatePose, mated_rotation, mating_error,
+                                  seated_pose)
 from physics.weld import (SitePose, WeldManager, WeldSpec, add_welds_to_xml, normal_force_between_bodies,
                           plate_pose, specs_from_model, weld_name, weld_xml)
 
 DEG = math.pi / 180
+
+
+def rx(angle: float) -> np.ndarray:
+    return geometry.rot_x(angle)[:3, :3]
+
+
+def ry(angle: float) -> np.ndarray:
+    return geometry.rot_y(angle)[:3, :3]
+
+
+def rz(angle: float) -> np.ndarray:
+    return geometry.rot_z(angle)[:3, :3]
+
 MM = 1e-3
 DT = 0.02   # one control tick
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
-    q = rng.normal(size=4)
-    q /= np.linalg.norm(q)
-    w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    return geometry.matrix_from_quat(rng.normal(size=4))
 
 
 def perturbed(a: PlatePose, k: int, gap: float = 0.0, dy: float = 0.0, dz: float = 0.0,
               tilt: float = 0.0, roll: float = 0.0) -> PlatePose:
     """Plate b: seated on ``a`` in orientation k, then offset (in a's frame) and rotated."""
-    rel_rot = rot_y(tilt) @ rot_x(roll) @ mated_rotation(k)
+    rel_rot = ry(tilt) @ rx(roll) @ mated_rotation(k)
     return PlatePose(a.position + a.rotation @ np.array([gap, dy, dz]), a.rotation @ rel_rot)
 
 
@@ -54,7 +63,7 @@ def test_mating_error_components_in_an_arbitrary_world_frame() -> None:
 
 @pytest.mark.parametrize("k", [0, 1, 2, 3])
 def test_orientation_detection_and_roll_error_to_the_nearest(k: int) -> None:
-    a = PlatePose(np.array([0.1, -0.2, 0.3]), rot_z(0.4) @ rot_y(-0.3))
+    a = PlatePose(np.array([0.1, -0.2, 0.3]), rz(0.4) @ ry(-0.3))
     for roll_deg in (-44, -20, -7.9, 0, 3, 20, 44):
         e = mating_error(a, perturbed(a, k, roll=roll_deg * DEG, tilt=2 * DEG))
         assert e.orientation == k, roll_deg
@@ -76,7 +85,7 @@ def test_orientation_matches_the_model_builders_alpha() -> None:
     body twisted by alpha about x; that pair mates in orientation alpha / 90."""
     for k in range(4):
         plate_b = PlatePose(np.zeros(3), np.eye(3))
-        plate_a_next = PlatePose(np.zeros(3), rot_x(k * math.pi / 2) @ rot_z(math.pi))
+        plate_a_next = PlatePose(np.zeros(3), rx(k * math.pi / 2) @ rz(math.pi))
         e = mating_error(plate_b, plate_a_next)
         assert e.orientation == k and abs(e.roll_rad) < 1e-9 and e.tilt_rad < 1e-9
         s = seated_pose(plate_b, k)
@@ -429,7 +438,7 @@ def test_weld_snaps_to_the_nearest_orientation_holds_through_motion_and_releases
         t = data.time - t0
         # Starts from rest (a robot arm cannot jump in velocity, a mocap body could).
         data.mocap_pos[0] = [0.05 * (1 - math.cos(math.pi * t)), 0.04 * (1 - math.cos(2 * t)), 0.5]
-        turn = rot_z(0.4 * (1 - math.cos(math.pi * t))) @ rot_x(0.3 * (1 - math.cos(2 * t)))
+        turn = rz(0.4 * (1 - math.cos(math.pi * t))) @ rx(0.3 * (1 - math.cos(2 * t)))
         q = np.zeros(4)
         mujoco.mju_mat2Quat(q, turn.reshape(9))
         data.mocap_quat[0] = q

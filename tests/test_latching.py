@@ -21,7 +21,7 @@ from bus.transport import open_transport
 from deploy.flash import module_configs
 from modules.face_talk import DETECTOR_OF_ORIENTATION
 from modules.runtime import ModuleRuntime
-from physics.latch import PlatePose, seated_pose
+from physics.parts.mating import PlatePose, seated_pose
 from physics.optics import PlateOptics, intensity_matrix
 from physics.scenario import parse_scenario
 from physics.server import PhysicsServer

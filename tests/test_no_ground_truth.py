@@ -33,7 +33,7 @@ from tests.conftest import ROOT, SCENARIOS
 
 ROBOT_SIDE = ("modules", "coordinator")
 # The parts' datasheet, which real firmware has too: the nominal IR model.
-DATASHEET = ("physics.optics",)
+DATASHEET = ("physics.optics", "physics.parts")
 FORBIDDEN_ROOTS = ("physics", "deploy", "mujoco")
 IMPORT_FUNCTIONS = ("import_module", "__import__")
 
