@@ -21,15 +21,18 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from deploy.paper import latch_near_edge  # noqa: E402
-from physics import optics as o  # noqa: E402
 from physics.latch import CaptureModel, LatchState, SmaLatch, SmaParams  # noqa: E402
-from physics.parts.mating import MatingError  # noqa: E402
+from physics.optics import ambient_subtracted, sample_plate  # noqa: E402
+from physics.parts.datasheet import DATASHEETS, datasheet  # noqa: E402
+from physics.parts.ir_model import facing_readings  # noqa: E402
+from physics.parts.ir_parts import ADC_MAX  # noqa: E402
+from physics.parts.mating import MatingError, aligned_offset  # noqa: E402
 
 MM, DEG = 1e-3, math.pi / 180
 
 
 def strongest(gen: str, gap_m: float) -> float:
-    return float(o.facing_readings(gen, o.aligned_offset(gap_m)).max())
+    return float(facing_readings(gen, aligned_offset(gap_m)).max())
 
 
 def ir_figures() -> dict:
@@ -37,27 +40,27 @@ def ir_figures() -> dict:
     g2 = [strongest("G2", g * MM) for g in grid]
     g3 = [strongest("G3", g * MM) for g in grid]
     g2_blind_below = float(grid[next(i for i, v in enumerate(g2) if v > 0)])
-    g3_saturated_to = float(grid[max(i for i, v in enumerate(g3) if v >= o.ADC_MAX)])
+    g3_saturated_to = float(grid[max(i for i, v in enumerate(g3) if v >= ADC_MAX)])
     c15 = np.array(math.cos(15 * DEG))
     one = np.array(1.0)
     tilt = {}
-    for gen in o.GENERATION_NAMES:
-        m = o.optics_for(gen).model
+    for gen in tuple(DATASHEETS):
+        m = datasheet(gen).ir.optics.model
         tilt[gen] = float(1 - m.emitter_response(c15, one) / m.emitter_response(one, one))
     # Model-based distance estimate (nominal model, 1-D search) on sampled plates.
     fit_grid = np.arange(5.0, 90.0, 0.25) * MM
     errors = {}
-    for gen in o.GENERATION_NAMES:
-        offsets = np.repeat(o.aligned_offset(0.0)[None, :], len(fit_grid), axis=0)
+    for gen in tuple(DATASHEETS):
+        offsets = np.repeat(aligned_offset(0.0)[None, :], len(fit_grid), axis=0)
         offsets[:, 0] = fit_grid
-        table = o.facing_readings(gen, offsets)
+        table = facing_readings(gen, offsets)
         errs = []
         for seed in range(100):
             rng = np.random.default_rng(seed)
-            p1, p2 = o.PlateOptics.sample(gen, rng), o.PlateOptics.sample(gen, rng)
+            p1, p2 = sample_plate(gen, rng), sample_plate(gen, rng)
             for gap in (30 * MM, 40 * MM):
-                clean = o.facing_readings(gen, o.aligned_offset(gap), p1, p2)
-                measured = o.ambient_subtracted(clean, 60.0, 60.0, rng)
+                clean = facing_readings(gen, aligned_offset(gap), p1, p2)
+                measured = ambient_subtracted(clean, 60.0, 60.0, rng)
                 fit = fit_grid[np.argmin(((table - measured) ** 2).sum(axis=1))]
                 errs.append(abs(fit - gap) / MM)
         errors[gen] = {"median_mm": round(float(np.median(errs)), 2),

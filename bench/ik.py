@@ -33,14 +33,14 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from coordinator.kinematics import DHChain, solve_ik  # noqa: E402
-from physics.scenario import GENERATIONS  # noqa: E402
+from physics.parts.datasheet import DATASHEETS  # noqa: E402
 
 GOAL_MS_AT_24 = 1.0
 
 
 def chain(n: int, twisted: bool) -> DHChain:
     topology = [("segment", i + 1, (90 if twisted and i % 2 else 0)) for i in range(n)]
-    return DHChain.from_topology(topology, GENERATIONS["G2"].length)
+    return DHChain.from_topology(topology, DATASHEETS["G2"].length)
 
 
 def run_case(n: int, twisted: bool, start: str, goals: int, seed: int) -> dict:

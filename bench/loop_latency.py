@@ -53,9 +53,9 @@ TIP = 7
 def coordinator(endpoint: str, ready: "mp.synchronize.Event", stop: "mp.synchronize.Event") -> None:
     """The docking task in medium range, stepping once per complete pair of IR sample sets."""
     from coordinator.docking import MEDIUM_END_GAP_M
-    from physics.parts.geometry import invert
     from modules.robot_bus import RobotBusPort
-    from physics import optics as o
+    from physics.parts.geometry import invert
+    from physics.parts.mating import offset_transform
 
     node = Node(open_transport("zenoh", settings=ZenohSettings(mode="client",
                                                                connect=(endpoint,))),
@@ -81,7 +81,7 @@ def coordinator(endpoint: str, ready: "mp.synchronize.Event", stop: "mp.synchron
             model = dock._model_offset()
             p, delta, _ = dock._centering_step(readings, model, MEDIUM_END_GAP_M["G3"])
             t_m, _ = dock._poses()
-            goal = t_m @ invert(o.offset_transform(p)) @ o.offset_transform(p + delta)
+            goal = t_m @ invert(offset_transform(p)) @ offset_transform(p + delta)
             move = dock._move_face(goal, required=False)
             next(move)                  # solves the IK and sends the commands
             move.close()
@@ -128,12 +128,12 @@ def approach(port: object) -> tuple[object, np.ndarray, np.ndarray]:
 def _sets(t_pose: np.ndarray, m_pose: np.ndarray, stamp_ns: int, cycle: int
           ) -> list[pb.IrSampleSet]:
     """What faces (7, 1) and (8, 1) publish: each the other's emitters on its detectors."""
-    from physics import optics as o
+    from physics.parts.ir_model import intensity_matrix, nominal_plate
 
-    plate = o.nominal_plate("G3")
+    plate = nominal_plate("G3")
     out = []
-    for src, slot, matrix in ((7, 1, o.intensity_matrix(plate, t_pose, plate, m_pose)),
-                              (8, 0, o.intensity_matrix(plate, m_pose, plate, t_pose))):
+    for src, slot, matrix in ((7, 1, intensity_matrix(plate, t_pose, plate, m_pose)),
+                              (8, 0, intensity_matrix(plate, m_pose, plate, t_pose))):
         out.append(pb.IrSampleSet(header=pb.Header(src=src, stamp_ns=stamp_ns),
                                   face=1, slot=slot, cycle=cycle % 16,
                                   n_detectors=matrix.shape[1],

@@ -59,7 +59,7 @@ from coordinator.memory import BusMemory
 from coordinator.topology import Topology
 from modules.config import FirmwareConfig
 from modules.robot_bus import RobotBusPort
-from physics import optics as o
+from physics.parts.mating import aligned_offset, offset_transform
 from physics.parts.geometry import invert, quarter_rot_x, transform, wrap_angle
 from physics.parts.mating import mated_pose, nearest_orientation, offset_of
 
@@ -617,7 +617,7 @@ class Dock:
                 self._end(used, why)
                 return
             asked_close, model_gap = float(delta[0]), float(model[0])
-            t_o = invert(o.offset_transform(p)) @ o.offset_transform(p + delta)
+            t_o = invert(offset_transform(p)) @ offset_transform(p + delta)
             t_m, _ = self._poses()
             yield from self._move_face(t_m @ t_o, speed=SMALL_SPEED_RAD_S, patience_s=0.6,
                                        required=False)
@@ -673,7 +673,7 @@ class Dock:
         delta = d * st.step_scale
         delta[0] = dx
         done = off < 1.0 and gap <= end_gap + 2e-4
-        return o.aligned_offset(gap), delta, done
+        return aligned_offset(gap), delta, done
 
     @staticmethod
     def _planar_centering(st: mr.CenteringStep, model_yaw: float, prior: float) -> np.ndarray:
@@ -713,7 +713,7 @@ class Dock:
         ``translation_only`` (auto): the angles are left to centering, which
         is far less sensitive to the plates' part errors.
         """
-        goal = o.aligned_offset(end_gap)
+        goal = aligned_offset(end_gap)
         d = goal - p
         d[3:] = [wrap_angle(float(v)) for v in d[3:]]
         if translation_only:

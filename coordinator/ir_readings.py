@@ -26,22 +26,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from bus.proto import polybot_pb2 as pb
-from physics import optics as o
-from physics.parts.geometry import quarter_rot_x
+from physics.parts.datasheet import datasheet
 
 Face = tuple[int, int]          # (module id, face)
-
-
-def _match(positions: np.ndarray, turned: np.ndarray) -> np.ndarray | None:
-    """perm[i] = j where turned[i] equals positions[j]; None if the layout is not symmetric."""
-    perm = []
-    for p in turned:
-        d = np.linalg.norm(positions - p, axis=1)
-        j = int(np.argmin(d))
-        if d[j] > 1e-9:
-            return None
-        perm.append(j)
-    return np.array(perm)
 
 
 def relabel(generation: str, quarter_turns: int) -> tuple[np.ndarray, np.ndarray]:
@@ -51,14 +38,11 @@ def relabel(generation: str, quarter_turns: int) -> tuple[np.ndarray, np.ndarray
     ``T @ Rx(quarter_turns * 90 deg)``. Raises :class:`ValueError` when the
     layout is not symmetric under that turn (G2 at an odd number of quarter turns).
     """
-    lay = o.optics_for(generation).layout
-    back = quarter_rot_x(-90 * quarter_turns)[:3, :3]
-    e = _match(lay.emitter_positions, lay.emitter_positions @ back.T)
-    d = _match(lay.detector_positions, lay.detector_positions @ back.T)
-    if e is None or d is None:
+    maps = datasheet(generation).ir.optics.layout.turned(quarter_turns)
+    if maps is None:
         raise ValueError(f"{generation} plates are not symmetric under {quarter_turns % 4} "
                          "quarter turns: their IR cannot guide a docking in that orientation")
-    return e, d
+    return maps
 
 
 @dataclass(frozen=True)
@@ -79,7 +63,7 @@ class ReadingAssembler:
         self.cycle_s = cycle_s
         self.emitters, self.detectors = relabel(generation, orientation - 2)
         self.sets: dict[tuple[Face, int], SetStamp] = {}
-        self.n_detectors = o.optics_for(generation).layout.n_detectors
+        self.n_detectors = datasheet(generation).ir.optics.layout.n_detectors
 
     def add(self, msg: pb.IrSampleSet, received_s: float) -> None:
         """File a set received at ``received_s`` (the caller's clock, like every ``since_s``)."""

@@ -58,7 +58,10 @@ from functools import lru_cache
 
 import numpy as np
 
-from physics import optics as o
+from physics.parts.datasheet import datasheet
+from physics.parts.ir_model import facing_readings, reading_labels
+from physics.parts.ir_parts import ADC_MAX, G2_BLIND_GAP, NoiseSpec
+from physics.parts.mating import aligned_offset
 
 MM = 1e-3
 DEG = math.pi / 180.0
@@ -83,7 +86,7 @@ plates (paper IV-D1: "approximately 30mm apart"), between the 20 mm blind distan
 peak of the lensed parts' curve (about 36 mm). The G2 readings cannot tell the gap themselves
 (the aligned intensity rises and falls again), so callers should pass their own estimate."""
 
-G2_MIN_GAP = o.G2_BLIND_GAP + 0.005
+G2_MIN_GAP = G2_BLIND_GAP + 0.005
 """m. G2 centering does not close the gap below this: 5 mm above the 20 mm blind distance
 (paper III-D) the readings still carry 200+ counts; short range closes the rest."""
 
@@ -186,11 +189,11 @@ def centering_labels(generation: str) -> tuple[str, ...]:
     :func:`physics.optics.reading_labels`).
     """
     if generation == "G2":
-        return o.reading_labels("G2")
+        return reading_labels("G2")
     if generation == "G3":
         return tuple(f"{a}{lab.split('>')[0]}>{3 - a}{lab.split('>')[1]}"
-                     for a in (1, 2) for lab in o.reading_labels("G3"))
-    o.optics_for(generation)   # raises the standard "unknown generation" error
+                     for a in (1, 2) for lab in reading_labels("G3"))
+    datasheet(generation)   # raises the standard "unknown generation" error
     raise ValueError(f"no centering equations for {generation!r}")
 
 
@@ -225,9 +228,9 @@ def centering_model(generation: str, offset: Sequence[float] | np.ndarray) -> np
     G2: :func:`physics.optics.facing_readings`. G3: both emission slots concatenated.
     """
     if generation == "G3":
-        return np.concatenate([o.facing_readings("G3", offset, emitting_plate=1),
-                               o.facing_readings("G3", offset, emitting_plate=2)], axis=-1)
-    return o.facing_readings(generation, offset)
+        return np.concatenate([facing_readings("G3", offset, emitting_plate=1),
+                               facing_readings("G3", offset, emitting_plate=2)], axis=-1)
+    return facing_readings(generation, offset)
 
 
 def centering_jacobian(generation: str, gap: float) -> np.ndarray:
@@ -237,7 +240,7 @@ def centering_jacobian(generation: str, gap: float) -> np.ndarray:
     What :func:`centering_step` takes ``dU/dp`` from; ``equation_matrix(gen)[1] @ J`` gives
     each equation's ``dU/dp - dV/dp``.
     """
-    _, jac = _jacobian(lambda q: centering_model(generation, q), o.aligned_offset(gap),
+    _, jac = _jacobian(lambda q: centering_model(generation, q), aligned_offset(gap),
                        _FD_STEPS)
     return jac * SCALE
 
@@ -246,8 +249,8 @@ def centering_jacobian(generation: str, gap: float) -> np.ndarray:
 
 def _model(generation: str, offsets: np.ndarray, emitting_plate: int) -> np.ndarray:
     if generation == "G2":
-        return o.facing_readings("G2", offsets)
-    return o.facing_readings(generation, offsets, emitting_plate=emitting_plate)
+        return facing_readings("G2", offsets)
+    return facing_readings(generation, offsets, emitting_plate=emitting_plate)
 
 
 def _jacobian(fn, p: np.ndarray, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -269,7 +272,7 @@ and far above round-off of ~1000-count readings."""
 
 
 def saturated(readings: np.ndarray, ambient: np.ndarray | float = 0.0,
-              level: float = o.ADC_MAX) -> np.ndarray:
+              level: float = ADC_MAX) -> np.ndarray:
     """Which ambient-subtracted readings come from a lit sample at full scale.
 
     The firmware reports ``adc(lit) - adc(dark)``; a clipped lit sample shows as
@@ -280,7 +283,7 @@ def saturated(readings: np.ndarray, ambient: np.ndarray | float = 0.0,
     return r + np.asarray(ambient, dtype=float) >= level - 0.5
 
 
-def _weights(readings: np.ndarray, noise: o.NoiseSpec, model_sigma: float) -> np.ndarray:
+def _weights(readings: np.ndarray, noise: NoiseSpec, model_sigma: float) -> np.ndarray:
     """1/sigma per reading: read noise, shot-like noise and a relative model uncertainty."""
     level = np.maximum(readings, 0.0)
     var = noise.read_sigma ** 2 + ((noise.relative_sigma ** 2 + model_sigma ** 2) * level ** 2)
@@ -396,13 +399,13 @@ def part_incidence(generation: str, emitting_plate: int = 1) -> tuple[tuple[str,
     G3: the emitting plate's four emitters and the other plate's four detectors. G2: both
     plates' emitters (8) and receivers (4).
     """
-    lay = o.optics_for(generation).layout
+    lay = datasheet(generation).ir.optics.layout
     if generation == "G2":
         parts = ([f"{x}@{j}" for j in "12" for x in lay.emitter_names]
                  + [f"{i}@{j}" for j in "12" for i in lay.detector_names])
         idx = {n: k for k, n in enumerate(parts)}
         mat = np.zeros((16, len(parts)))
-        for n, lab in enumerate(o.reading_labels("G2")):     # X i j: receiver i of plate j
+        for n, lab in enumerate(reading_labels("G2")):     # X i j: receiver i of plate j
             x, i, j = lab[0], lab[1], lab[2]
             mat[n, idx[f"{x}@{3 - int(j)}"]] = 1.0
             mat[n, idx[f"{i}@{j}"]] = 1.0
@@ -423,7 +426,7 @@ def estimate_offset(generation: str, readings: Sequence[float] | np.ndarray,
                     min_signal: float = 0.5, max_iterations: int = 60,
                     tolerance: float = 1e-4, model_sigma: float = 0.0,
                     gain_prior: float | None = None,
-                    noise: o.NoiseSpec | None = None) -> OffsetEstimate:
+                    noise: NoiseSpec | None = None) -> OffsetEstimate:
     """Computed offset method: solve the 6-D offset from one reading set (paper III-B, IV-B).
 
     ``readings`` are the 16 ambient-subtracted readings in the order of
@@ -451,12 +454,12 @@ def estimate_offset(generation: str, readings: Sequence[float] | np.ndarray,
     readings than unknowns, the readings did not determine all six components, or the answer
     contradicts the saturated readings.
     """
-    gen = o.optics_for(generation)
+    gen = datasheet(generation).ir.optics
     noise = noise or gen.noise
     r = np.asarray(readings, dtype=float).reshape(-1)
     if r.shape != (16,):
         raise ValueError(f"estimate_offset takes the 16 readings of one exchange, got {r.shape}")
-    initial = np.array(o.aligned_offset(0.030) if initial_offset is None else initial_offset,
+    initial = np.array(aligned_offset(0.030) if initial_offset is None else initial_offset,
                        dtype=float)
     used = (~saturated(r, ambient)) & (r > min_signal)
     n_used = int(used.sum())
@@ -547,7 +550,7 @@ def estimate_offset(generation: str, readings: Sequence[float] | np.ndarray,
     # Saturated readings are left out of the fit, but an answer that puts them well below
     # full scale contradicts them (on G3, cross pairs alone have a second, far solution).
     sat = saturated(r, ambient)
-    level = o.ADC_MAX - np.broadcast_to(np.asarray(ambient, dtype=float), r.shape)
+    level = ADC_MAX - np.broadcast_to(np.asarray(ambient, dtype=float), r.shape)
     consistent = bool(np.all(f[sat] >= 0.9 * level[sat]))
     return OffsetEstimate(p[:6].copy(), bool(converged and full_rank and consistent), iterations,
                           rms, condition, s, std, used, p[6:].copy())
@@ -590,8 +593,8 @@ def fit_gap(generation: str, readings: Sequence[float] | np.ndarray, *,
     r = np.asarray(readings, dtype=float).reshape(-1)
     grid, table = _aligned_table(generation, centering, emitting_plate, float(max_gap))
     sat = saturated(r, ambient)
-    level = o.ADC_MAX - np.broadcast_to(np.asarray(ambient, dtype=float), r.shape)
-    w = _weights(np.where(sat, level, r), o.optics_for(generation).noise, model_sigma)
+    level = ADC_MAX - np.broadcast_to(np.asarray(ambient, dtype=float), r.shape)
+    w = _weights(np.where(sat, level, r), datasheet(generation).ir.optics.noise, model_sigma)
     err = np.where(sat, np.maximum(level - table, 0.0), r - table) * w
     return float(grid[int(np.argmin(np.sum(err ** 2, axis=1)))])
 
@@ -725,7 +728,7 @@ def centering_step(generation: str, readings: Sequence[float] | np.ndarray,
     energies = np.where(used, 0.5 * imbalance ** 2, 0.0)
 
     # x from the summed-intensity energy, over the live readings.
-    docked = centering_model(generation, o.aligned_offset(0.0))
+    docked = centering_model(generation, aligned_offset(0.0))
     diff = (r - docked)[live]
     dr_dx = jac[live, 0]                                  # counts per mm
     energy_x = 0.5 * float(diff @ diff)
@@ -797,7 +800,7 @@ def choose_method(generation: str, readings: Sequence[float] | np.ndarray,
     r = np.asarray(readings, dtype=float).reshape(-1)
     if generation == "G2":
         return MethodChoice("centering", "G2: computed offset is too model-sensitive", None)
-    o.optics_for(generation)
+    datasheet(generation)
     if np.any(saturated(r, ambient)):
         return MethodChoice("centering", "saturated readings", None)
     if last_estimate is not None and last_estimate.converged:

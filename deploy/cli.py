@@ -16,6 +16,7 @@ from pathlib import Path
 
 from bus.errors import PolybotError, RunError
 from deploy.progress import Progress
+from physics.parts.datasheet import DATASHEETS
 from physics.trial import STREAMS, check_stream
 
 TRANSPORTS = ("local", "zenoh", "can")
@@ -82,7 +83,7 @@ def _parser() -> argparse.ArgumentParser:
 
     curve = sub.add_parser("ir-curve", help="IR intensity against distance and angle (PNG, CSV), "
                            "the analogue of the paper's Fig. 11")
-    curve.add_argument("--generation", choices=("G2", "G3"), required=True)
+    curve.add_argument("--generation", choices=tuple(DATASHEETS), required=True)
     curve.add_argument("--out", type=Path, default=Path("runs/ir-curve"))
     curve.add_argument("--samples", type=int, default=50,
                        help="sampled physical plates for the spread band")

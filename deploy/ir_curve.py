@@ -24,7 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from physics import optics
+from physics.optics import sample_plate
+from physics.parts.datasheet import datasheet, DATASHEETS
+from physics.parts.ir_model import facing_readings, PlateOptics
+from physics.parts.ir_parts import adc, ADC_MAX
+from physics.parts.mating import aligned_offset
 
 DISTANCE_RANGE_MM = (0.0, 80.0)
 ANGLE_RANGE_DEG = (-60.0, 60.0)
@@ -33,10 +37,10 @@ BAND = (5.0, 95.0)        # percentiles of the spread over sampled plates
 
 
 def _summaries(generation: str, offsets: np.ndarray,
-               pairs: list[tuple[optics.PlateOptics, optics.PlateOptics]]) -> dict[str, np.ndarray]:
+               pairs: list[tuple[PlateOptics, PlateOptics]]) -> dict[str, np.ndarray]:
     """Nominal and percentile curves of the strongest and the mean reading."""
-    nominal = optics.adc(optics.facing_readings(generation, offsets))
-    drawn = np.stack([optics.adc(optics.facing_readings(generation, offsets, p1, p2))
+    nominal = adc(facing_readings(generation, offsets))
+    drawn = np.stack([adc(facing_readings(generation, offsets, p1, p2))
                       for p1, p2 in pairs])                     # (samples, n, 16)
     out: dict[str, np.ndarray] = {}
     for name, reduce in (("strongest", lambda a: a.max(axis=-1)),
@@ -73,7 +77,7 @@ def _plot(path: Path, generation: str, x: np.ndarray, x_label: str, title: str,
                         label=f"{name} reading, {BAND[0]:.0f}-{BAND[1]:.0f} % of {samples} plates")
         ax.plot(x, cols[f"nominal_{name}"], color=colour, linewidth=1.8,
                 label=f"{name} reading, nominal model")
-    ax.axhline(optics.ADC_MAX, color="grey", linestyle="--", linewidth=1, label="ADC full scale")
+    ax.axhline(ADC_MAX, color="grey", linestyle="--", linewidth=1, label="ADC full scale")
     for label, a, b in marks:
         if a == b:
             ax.axvline(a, color="black", linestyle=":", linewidth=1, label=label)
@@ -81,7 +85,7 @@ def _plot(path: Path, generation: str, x: np.ndarray, x_label: str, title: str,
             ax.axvspan(a, b, color="green", alpha=0.08, label=label)
     ax.set_xlabel(x_label)
     ax.set_ylabel("reading (ADC counts, ambient subtracted)")
-    ax.set_ylim(0, optics.ADC_MAX * 1.08)
+    ax.set_ylim(0, ADC_MAX * 1.08)
     ax.set_title(f"PolyBot {generation} IR: {title}")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, loc="best")
@@ -95,25 +99,28 @@ def write_ir_curves(generation: str, out_dir: Path, samples: int = 50, seed: int
     ``samples`` pairs of physical plates are drawn from ``numpy.random.default_rng(seed)``.
     Returns the files written: distance CSV and PNG, then angle CSV and PNG.
     """
-    optics.optics_for(generation)  # ValueError naming the choices
+    datasheet(generation)  # ValueError naming the choices
     if samples < 1:
         raise ValueError(f"samples must be >= 1, got {samples}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
-    pairs = [(optics.PlateOptics.sample(generation, rng), optics.PlateOptics.sample(generation, rng))
+    pairs = [(sample_plate(generation, rng), sample_plate(generation, rng))
              for _ in range(samples)]
 
     dist_mm = np.linspace(*DISTANCE_RANGE_MM, 161)
-    dist_off = np.stack([optics.aligned_offset(d / 1000.0) for d in dist_mm])
+    dist_off = np.stack([aligned_offset(d / 1000.0) for d in dist_mm])
     angle_deg = np.linspace(*ANGLE_RANGE_DEG, 121)
-    angle_off = np.stack([optics.aligned_offset(ANGLE_SWEEP_GAP)] * len(angle_deg))
+    angle_off = np.stack([aligned_offset(ANGLE_SWEEP_GAP)] * len(angle_deg))
     angle_off[:, 3] += np.radians(angle_deg)
 
-    if generation == "G2":
-        dist_marks = [("signal gone below ~20 mm (paper III-D)", 20.0, 20.0)]
+    ir = datasheet(generation).ir
+    if ir.blind_gap_m is not None:
+        blind = ir.blind_gap_m * 1e3
+        dist_marks = [(f"signal gone below ~{blind:g} mm (paper III-D)", blind, blind)]
     else:
-        dist_marks = [("well conditioned 10-50 mm (paper IV-B)", 10.0, 50.0)]
+        dist_marks = [(f"well conditioned {ir.band_mm[0]:g}-{ir.band_mm[1]:g} mm (paper IV-B)",
+                       *ir.band_mm)]
     tag = generation.lower()
     written: list[Path] = []
     for stem, x, x_name, x_label, offs, title, marks in (
@@ -136,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     """``--generation G2|G3 --out DIR [--samples N] [--seed S]``: write the curves, print paths."""
     p = argparse.ArgumentParser(prog="ir-curve", description="Write IR intensity curves "
                                 "(distance and angle sweeps, nominal and sampled plates).")
-    p.add_argument("--generation", choices=optics.GENERATION_NAMES, required=True)
+    p.add_argument("--generation", choices=tuple(DATASHEETS), required=True)
     p.add_argument("--out", type=Path, default=Path("ir-curves"), help="output folder")
     p.add_argument("--samples", type=int, default=50,
                    help="physical plate pairs drawn for the spread band (default 50)")

@@ -10,7 +10,6 @@ every module's flash image (``flash/module-N.json``).
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import shlex
 import subprocess
@@ -70,7 +69,7 @@ def describe_run(scenario: Scenario, transport: str, mode: str, configs: list[Mo
         "log_time_offset_ns": str(time.time_ns() if wall_epoch else 0),
     }
     attachments = [Attachment("scenario.json", "application/json",
-                              json.dumps(dataclasses.asdict(scenario), indent=1).encode())]
+                              json.dumps(scenario.as_dict(), indent=1).encode())]
     try:
         attachments.insert(0, Attachment("scenario.toml", "application/toml",
                                          Path(scenario.path).read_bytes()))

@@ -34,33 +34,36 @@ import numpy as np
 
 from coordinator import medium_range as mr
 from deploy.paper_quotes import BEYOND, QUOTES
-from physics import optics as o
+from physics.optics import ambient_subtracted, sample_plate
+from physics.parts.datasheet import datasheet
+from physics.parts.ir_model import facing_readings
+from physics.parts.mating import aligned_offset, offset_transform
 
 MM, DEG = 1e-3, math.pi / 180
 AMBIENT = 60.0
 
 
 def random_offset(rng: np.random.Generator, gap_m: float) -> np.ndarray:
-    p = o.aligned_offset(gap_m)
+    p = aligned_offset(gap_m)
     p[1:3] = rng.uniform(-0.004, 0.004, 2)
     p[3:] += np.radians(rng.uniform(-5, 5, 3))
     return p
 
 
 def readings(gen: str, p: np.ndarray, plates, rng: np.random.Generator, both: bool) -> np.ndarray:
-    if gen == "G3" and both:   # centering on G3 uses both plates' slots
-        clean = np.concatenate([o.facing_readings("G3", p, *plates, emitting_plate=k)
+    if both and not datasheet(gen).ir.paired_slots:   # centering then uses both plates' slots
+        clean = np.concatenate([facing_readings(gen, p, *plates, emitting_plate=k)
                                 for k in (1, 2)])
     else:
-        clean = o.facing_readings(gen, p, *plates)
-    return o.ambient_subtracted(clean, AMBIENT, AMBIENT, rng).astype(float)
+        clean = facing_readings(gen, p, *plates)
+    return ambient_subtracted(clean, AMBIENT, AMBIENT, rng).astype(float)
 
 
 def clear_of_contact(p: np.ndarray) -> np.ndarray:
     """Plate 2 cannot pass through plate 1: push it back until its rim is clear."""
     rim = np.array([[0.0, sy * 0.0225, sz * 0.0225, 1.0] for sy in (-1, 0, 1)
                     for sz in (-1, 0, 1) if (sy, sz) != (0, 0)])
-    lowest = (o.offset_transform(p) @ rim.T)[0].min()
+    lowest = (offset_transform(p) @ rim.T)[0].min()
     if lowest < 0:
         p = p.copy()
         p[0] -= lowest
@@ -81,11 +84,11 @@ def offset_trials(gen: str, gaps_mm: Iterable[float], seeds: Iterable[int],
     rows = []
     for seed in seeds:
         rng = np.random.default_rng(seed)
-        plates = o.PlateOptics.sample(gen, rng), o.PlateOptics.sample(gen, rng)
+        plates = sample_plate(gen, rng), sample_plate(gen, rng)
         for gap in gaps_mm:
             if plates_per_gap:
                 rng = np.random.default_rng([seed, int(gap * 10)])
-                plates = o.PlateOptics.sample(gen, rng), o.PlateOptics.sample(gen, rng)
+                plates = sample_plate(gen, rng), sample_plate(gen, rng)
             truth = random_offset(rng, gap * MM)
             est = mr.estimate_offset(gen, readings(gen, truth, plates, rng, both=False),
                                      ambient=AMBIENT)
@@ -109,13 +112,14 @@ def computed_offset(gen: str, seeds: range) -> dict:
 
 
 def centering(gen: str, seeds: range, start_gap_m: float, steps: int = 60) -> dict:
-    docked = o.aligned_offset(0.0)
+    docked = aligned_offset(0.0)
     rows = []
     for seed in seeds:
         rng = np.random.default_rng(seed)
-        plates = o.PlateOptics.sample(gen, rng), o.PlateOptics.sample(gen, rng)
+        plates = sample_plate(gen, rng), sample_plate(gen, rng)
         p = clear_of_contact(random_offset(rng, start_gap_m))
-        gap_estimate = start_gap_m if gen == "G2" else None   # G2 readings cannot tell the gap
+        # Where the readings cannot tell the gap (G2), the moves track it from the start.
+        gap_estimate = None if datasheet(gen).ir.gap_from_readings else start_gap_m
         for _ in range(steps):
             st = mr.centering_step(gen, readings(gen, p, plates, rng, both=True),
                                    gap=gap_estimate, ambient=AMBIENT)

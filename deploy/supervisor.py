@@ -367,7 +367,7 @@ class Supervisor:
         if self.last_truth is not None:
             truth |= {key((c.module_a, c.face_a), (c.module_b, c.face_b), c.orientation)
                       for c in self.last_truth.connections if c.held and c.module_b}
-        if self.scenario.generation.name == "G3":
+        if self.scenario.generation.ir.face_talk:
             source, topology = "face_contacts", self.topology
         else:
             source, topology = "configuration_and_coordinator", Topology(self.scenario.module_ids)

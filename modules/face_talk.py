@@ -13,6 +13,7 @@ from bus.catalogue import FACE_CONTACT
 from bus.proto import polybot_pb2 as pb
 from modules.hardware import FaceLink
 from modules.robot_bus import RobotBusPort
+from physics.parts.datasheet import datasheet
 
 HELLO_PERIOD_S = 1.0
 # Detector of the receiving plate that faces the sender's emitter 0, for each of
@@ -23,7 +24,7 @@ DETECTOR_OF_ORIENTATION = (2, 3, 0, 1)
 class FaceTalk:
     def __init__(self, module_id: int, generation: str, port: RobotBusPort) -> None:
         self.module_id, self.port = module_id, port
-        self.enabled = generation == "G3"   # G2's recessed parts see nothing at contact
+        self.enabled = datasheet(generation).ir.face_talk
         self._last_hello = -1e9
         self.contacts: dict[int, tuple[int, int, int]] = {}
 

@@ -27,9 +27,9 @@ from bus.proto import polybot_pb2 as pb
 from modules.fencing import fence_problem
 from modules.hardware import IrHardware
 from modules.robot_bus import RobotBusPort
+from physics.parts.datasheet import datasheet
 
 EMITTERS = 4
-DETECTORS = {"G2": 2, "G3": 4}   # paper III-B (two receivers), IV-B (four detectors)
 DARK_FRACTION = 0.25             # of each sub-slot: the gap that ambient samples use
 OVERLAP_COUNTS = 20              # light in a dark gap beyond noise (~3 counts): overlap
 
@@ -51,7 +51,7 @@ class IrDriver:
 
     def __init__(self, module_id: int, generation: str, port: RobotBusPort) -> None:
         self.module_id = module_id
-        self.detectors = DETECTORS[generation]
+        self.detectors = datasheet(generation).ir.optics.layout.n_detectors
         self.port = port
         self.owners: dict[int, tuple[int, int]] = {}   # slot -> (module, face)
         self.n_slots = 0

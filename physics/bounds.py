@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from physics.parts.datasheet import datasheet
+
 
 @dataclass(frozen=True)
 class PoseBound:
@@ -46,14 +48,12 @@ class PoseBound:
 # starting errors of up to: 30mm of translational error; ~20° rotational error
 # in roll; and ~40° of rotational error in each of yaw and pitch. So the long
 # range process must terminate with the two modules being within these bounds."
-# The gap must also lie where the IR sees the other plate: G2 blind below
-# about 20 mm (III-D), G3 well conditioned 10-50 mm (IV-B).
-IR_BAND_MM = {"G2": (20.0, 50.0), "G3": (10.0, 50.0)}
+# The gap must also lie where the IR sees the other plate (the datasheet's band).
 
 
 def long_range_bound(generation: str) -> PoseBound:
-    """Where long range must end: inside medium range's acquisition region."""
-    return PoseBound(30.0, 20.0, 40.0, 40.0, IR_BAND_MM[generation])
+    """Where long range must end: inside medium range's acquisition region and the IR band."""
+    return PoseBound(30.0, 20.0, 40.0, 40.0, datasheet(generation).ir.band_mm)
 
 
 # Paper III: "The short range process can tolerate up to 3mm of translational

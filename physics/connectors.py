@@ -24,7 +24,7 @@ from bus.proto import polybot_pb2 as pb
 from physics.latch import (CaptureModel, Connector, ConnectorStatus, PinState, SmaLatch,
                            make_latch)
 from physics.model import ModelIndex, mount_weld_name
-from physics.optics import intensity_matrix
+from physics.parts.ir_model import intensity_matrix
 from physics.parts.mating import PlatePose, mated_rotation, mating_error
 from physics.plates import Plate, bolted_pairs, candidate_pairs, plate_body, plate_site
 from physics.scenario import Scenario
@@ -71,7 +71,8 @@ class ConnectorBank:
     def __init__(self, scenario: Scenario, model: mujoco.MjModel, data: mujoco.MjData,
                  index: ModelIndex, plates_optics: dict) -> None:
         self.model, self.data, self.index = model, data, index
-        self.generation = scenario.generation.name
+        self.sheet = scenario.generation
+        self.generation = self.sheet.name
         self.dt = scenario.time.control_period_ms / 1000.0
         self.optics = plates_optics
         self.capture = CaptureModel()
@@ -247,7 +248,7 @@ class ConnectorBank:
     def deliver(self, module: int, messages: list[pb.IrMessage]) -> dict[int, list[pb.IrMessage]]:
         """Hand each message to the plate that touches the sending face."""
         out: dict[int, list[pb.IrMessage]] = {}
-        if self.generation != "G3":
+        if not self.sheet.ir.face_talk:
             return out  # G2's recessed parts see nothing at contact (paper III-D)
         for msg in messages:
             sender = (module, msg.face)

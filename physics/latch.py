@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from physics import bounds
+from physics.parts.datasheet import PASSIVE_SNAP_FORCE_N, datasheet
 from physics.parts.mating import MatingError
 
 # --------------------------------------------------------------------------
@@ -549,19 +550,17 @@ class PassiveLatch(SmaLatch):
 
     passive = True
 
-    def __init__(self, params: SmaParams | None = None, *, snap_force_n: float = 15.0) -> None:
-        # Paper IV-C: "The force required to insert one set of four pins into a
-        # frame is measured at just over 1.5kg" (1.5 kg * 9.81 = 14.7 N -> 15 N).
+    def __init__(self, params: SmaParams | None = None, *,
+                 snap_force_n: float = PASSIVE_SNAP_FORCE_N) -> None:
         super().__init__(params, snap_force_n=snap_force_n)
 
 
 def make_latch(generation: str, params: SmaParams | None = None) -> SmaLatch:
-    """The latch of a generation: ``"G2"`` -> :class:`SmaLatch`, ``"G3"`` -> :class:`PassiveLatch`."""
-    if generation == "G2":
-        return SmaLatch(params)
-    if generation == "G3":
-        return PassiveLatch(params)
-    raise ValueError(f"unknown generation {generation!r}: use 'G2' or 'G3'")
+    """The latch of a generation's datasheet: :class:`PassiveLatch` or :class:`SmaLatch`."""
+    spec = datasheet(generation).latch
+    if spec.passive:
+        return PassiveLatch(params, snap_force_n=spec.snap_force_n)
+    return SmaLatch(params)
 
 
 # --------------------------------------------------------------------------

@@ -19,7 +19,10 @@ import numpy as np
 
 from bus.proto import polybot_pb2 as pb
 from physics.model import ModelIndex
-from physics.optics import AmbientLight, PlateOptics, adc, intensity_matrix, optics_for
+from physics.optics import AmbientLight, VariationSpec, sample_plate
+from physics.parts.datasheet import datasheet
+from physics.parts.ir_model import intensity_matrix
+from physics.parts.ir_parts import adc
 from physics.scenario import Scenario
 from physics.variation import ModuleHardware
 
@@ -41,14 +44,13 @@ class LightField:
                  index: ModelIndex, hardware: dict[int, ModuleHardware]) -> None:
         self.model, self.data, self.index, self.hardware = model, data, index, hardware
         gen = scenario.generation.name
-        base = optics_for(gen).variation
+        base = VariationSpec()
         k = scenario.errors.ir_variation
         spec = replace(base, position_sigma=base.position_sigma * k,
                        tilt_sigma=base.tilt_sigma * k, gain_sigma=base.gain_sigma * k)
-        self.noise = optics_for(gen).noise
+        self.noise = datasheet(gen).ir.optics.noise
         self.plates = {
-            (m, f): PlateOptics.sample(gen, np.random.default_rng([scenario.seed, m, f, _PLATE]),
-                                       spec)
+            (m, f): sample_plate(gen, np.random.default_rng([scenario.seed, m, f, _PLATE]), spec)
             for m in scenario.module_ids for f in (0, 1)}
         self.ambient = {
             key: AmbientLight(np.random.default_rng([scenario.seed, *key, _AMBIENT]))

@@ -9,39 +9,14 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from bus.catalogue import ROBOT_NAME
 from bus.errors import ScenarioError
+from physics.parts.datasheet import DATASHEETS, Datasheet
 
-
-@dataclass(frozen=True)
-class Generation:
-    """Module geometry and drive figures of one PolyBot generation (metres, kg, N m)."""
-
-    name: str
-    length: float      # L: plate to plate when the joint is straight
-    width: float       # across the plate, perpendicular to the hinge axis
-    height: float      # along the hinge axis
-    plate: float       # square interface plate side
-    mass: float        # one segment
-    torque_limit: float
-    encoder_counts_per_rev: int
-    source: str
-
-
-GENERATIONS: dict[str, Generation] = {
-    # Paper, section III: "roughly L x W x H = 60 x 70 x 110 mm", plates about
-    # 50 x 50 mm. Mass, torque and encoder resolution are not in the paper:
-    # assumed (a brushless motor with gearbox, hall sensors times gear ratio).
-    "G2": Generation("G2", 0.060, 0.070, 0.110, 0.050, 0.40, 2.0, 4096,
-                     "paper III (size, plate); mass, torque, encoder assumed"),
-    # Paper, section IV: "roughly 50 x 50 x 50 mm", plates slightly smaller.
-    "G3": Generation("G3", 0.050, 0.050, 0.050, 0.045, 0.25, 1.2, 8192,
-                     "paper IV (size); mass, torque, encoder assumed"),
-}
 
 LINK_KINDS = ("segment", "node")
 ALPHAS = (0, 90, 180, 270)
@@ -162,7 +137,7 @@ class Task:
 class Scenario:
     path: str
     robot: str
-    generation: Generation
+    generation: Datasheet
     planar: bool
     seed: int
     description: str
@@ -186,6 +161,12 @@ class Scenario:
     @property
     def ticks_per_control(self) -> int:
         return round(self.time.control_period_ms / self.time.physics_timestep_ms)
+
+    def as_dict(self) -> dict[str, Any]:
+        """The resolved scenario as plain data (the generation by its datasheet's figures)."""
+        out = asdict(self)
+        out["generation"] = self.generation.figures()
+        return out
 
     def with_seed(self, seed: int | None) -> Scenario:
         if seed is None:
@@ -283,10 +264,10 @@ def parse_scenario(raw: dict[str, Any], path: str = "<scenario>") -> Scenario:
         raise top.error("robot", f"{robot!r} is not a valid robot name",
                         "use lower-case letters, digits, '-' or '_', starting with a letter")
     gen_name = top.get("generation", str)
-    if gen_name not in GENERATIONS:
+    if gen_name not in DATASHEETS:
         raise top.error("generation", f"unknown generation {gen_name!r}",
-                        f"use one of: {', '.join(GENERATIONS)}")
-    generation = GENERATIONS[gen_name]
+                        f"use one of: {', '.join(DATASHEETS)}")
+    generation = DATASHEETS[gen_name]
     planar = top.get("planar", bool, False)
     seed = top.get("seed", int, 0)
     if seed < 0:
@@ -426,7 +407,7 @@ def _parse_chain(path: str, table: dict[str, Any], index: int, first_id: int, pl
                  mount, tuple(v / 1000.0 for v in error_mm), error_deg)  # type: ignore[arg-type]
 
 
-def _check_bases(path: str, chains: list[Chain], gen: Generation) -> None:
+def _check_bases(path: str, chains: list[Chain], gen: Datasheet) -> None:
     for i, a in enumerate(chains):
         for j in range(i + 1, len(chains)):
             b = chains[j]

@@ -12,14 +12,14 @@ from bus.proto import polybot_pb2 as pb
 from coordinator.ir_readings import ReadingAssembler, relabel
 from physics.parts.geometry import transform
 from physics.parts.mating import mated_pose, offset_of
-from physics import optics as o
+from physics.parts.ir_model import facing_readings, intensity_matrix, nominal_plate
 
 
 def _sets(gen: str, t_pose: np.ndarray, m_pose: np.ndarray, stamp_ns: int) -> list[pb.IrSampleSet]:
     """What the modules publish: target (module 8, face 1) in slot 1, moving (7, 1) in slot 0."""
-    plate = o.nominal_plate(gen)
-    to_moving = o.intensity_matrix(plate, t_pose, plate, m_pose)     # target emits
-    to_target = o.intensity_matrix(plate, m_pose, plate, t_pose)     # moving emits
+    plate = nominal_plate(gen)
+    to_moving = intensity_matrix(plate, t_pose, plate, m_pose)     # target emits
+    to_target = intensity_matrix(plate, m_pose, plate, t_pose)     # moving emits
     header = pb.Header(stamp_ns=stamp_ns)
     out = []
     for src, slot, matrix in ((7, 1, to_moving), (8, 0, to_target)):
@@ -43,12 +43,12 @@ def test_assembled_readings_match_the_model_in_the_virtual_frame(gen: str, k: in
     offset = offset_of(np.linalg.inv(t_pose @ quarter) @ m_pose)
     assert abs(offset[0] - 0.03) < 0.01 and abs(abs(offset[3]) - math.pi) < 0.2
     if gen == "G3":
-        expect = o.facing_readings(gen, offset, emitting_plate=1)
-        both = np.concatenate([expect, o.facing_readings(gen, offset, emitting_plate=2)])
+        expect = facing_readings(gen, offset, emitting_plate=1)
+        both = np.concatenate([expect, facing_readings(gen, offset, emitting_plate=2)])
         assert np.allclose(asm.estimate_readings(0.0), expect, atol=0.51)
         assert np.allclose(asm.centering_readings(0.0), both, atol=0.51)
     else:
-        expect = o.facing_readings(gen, offset)
+        expect = facing_readings(gen, offset)
         assert np.allclose(asm.centering_readings(0.0), expect, atol=0.51)
 
 

@@ -22,7 +22,7 @@ from deploy.flash import module_configs
 from modules.face_talk import DETECTOR_OF_ORIENTATION
 from modules.runtime import ModuleRuntime
 from physics.parts.mating import PlatePose, seated_pose
-from physics.optics import PlateOptics, intensity_matrix
+from physics.parts.ir_model import PlateOptics, intensity_matrix
 from physics.scenario import parse_scenario
 from physics.server import PhysicsServer
 

@@ -13,7 +13,10 @@ import numpy as np
 import pytest
 
 from coordinator import medium_range as mr
-from physics import optics as o
+from physics.optics import ambient_subtracted, sample_plate, VariationSpec
+from physics.parts.ir_model import facing_readings, reading_labels
+from physics.parts.ir_parts import adc, ADC_MAX, G2_BLIND_GAP
+from physics.parts.mating import aligned_offset, offset_transform
 
 MM = 1e-3
 DEG = math.pi / 180
@@ -47,7 +50,7 @@ RIM = np.array([[0.0, sy * 0.0225, sz * 0.0225, 1.0]
 
 def contact(p: np.ndarray) -> np.ndarray:
     """Plates cannot pass through each other: push plate 2 back until its rim is clear."""
-    xs = (o.offset_transform(p) @ RIM.T)[0]
+    xs = (offset_transform(p) @ RIM.T)[0]
     if xs.min() < 0:
         p = p.copy()
         p[0] -= xs.min()
@@ -60,13 +63,13 @@ def world_readings(gen: str, p: np.ndarray, plates=(None, None),
     (rng given) or noise-free ones clipped at full scale."""
     p1, p2 = plates
     if gen == "G3":
-        clean = np.concatenate([o.facing_readings("G3", p, p1, p2, emitting_plate=1),
-                                o.facing_readings("G3", p, p1, p2, emitting_plate=2)])
+        clean = np.concatenate([facing_readings("G3", p, p1, p2, emitting_plate=1),
+                                facing_readings("G3", p, p1, p2, emitting_plate=2)])
     else:
-        clean = o.facing_readings("G2", p, p1, p2)
+        clean = facing_readings("G2", p, p1, p2)
     if rng is None:
-        return np.minimum(clean, o.ADC_MAX)
-    return o.ambient_subtracted(clean, ambient, ambient, rng).astype(float)
+        return np.minimum(clean, ADC_MAX)
+    return ambient_subtracted(clean, ambient, ambient, rng).astype(float)
 
 
 def run_centering(gen: str, start: np.ndarray, steps: int, plates=(None, None),
@@ -87,13 +90,13 @@ def run_centering(gen: str, start: np.ndarray, steps: int, plates=(None, None),
 
 def errors(p: np.ndarray, truth: np.ndarray | None = None) -> tuple[float, float, float]:
     """(gap mm, lateral mm, largest angle deg) of p from the aligned pose (or from truth)."""
-    e = p - (truth if truth is not None else o.aligned_offset(0.0))
+    e = p - (truth if truth is not None else aligned_offset(0.0))
     return (e[0] / MM, math.hypot(e[1], e[2]) / MM, float(np.max(np.abs(e[3:]))) / DEG)
 
 
 def random_start(rng: np.random.Generator, gap: float, lateral: float = 0.004,
                  angle: float = 5.0) -> np.ndarray:
-    p = o.aligned_offset(gap)
+    p = aligned_offset(gap)
     p[1:3] = rng.uniform(-lateral, lateral, 2)
     p[3:] += np.radians(rng.uniform(-angle, angle, 3))
     return p
@@ -129,8 +132,8 @@ def offset(trans_mm, angles_deg) -> np.ndarray:
 def test_computed_offset_recovers_known_g3_offsets(emitting_plate: int) -> None:
     for trans, ang in G3_OFFSETS:
         truth = offset(trans, ang)
-        readings = o.facing_readings("G3", truth, emitting_plate=emitting_plate)
-        est = mr.estimate_offset("G3", readings, o.aligned_offset(0.030),
+        readings = facing_readings("G3", truth, emitting_plate=emitting_plate)
+        est = mr.estimate_offset("G3", readings, aligned_offset(0.030),
                                  emitting_plate=emitting_plate)
         err = est.offset - truth
         assert est.converged, (trans, ang)
@@ -145,7 +148,7 @@ def test_computed_offset_reports_the_well_conditioned_g3_band() -> None:
     small; below ~10 mm the opposite pairs saturate (left out, and the cross pairs alone
     give a far answer, flagged unconverged); beyond 50 mm the signal sinks toward the noise."""
     def estimate(gap_mm: float) -> mr.OffsetEstimate:
-        readings = o.adc(o.facing_readings("G3", o.aligned_offset(gap_mm * MM))).astype(float)
+        readings = adc(facing_readings("G3", aligned_offset(gap_mm * MM))).astype(float)
         return mr.estimate_offset("G3", readings)
 
     band = {g: estimate(g) for g in (12.0, 20.0, 30.0, 40.0, 50.0)}
@@ -173,11 +176,11 @@ def _variation_trial(gen: str, gaps_mm, seeds, **kw) -> np.ndarray:
     rows = []
     for seed in seeds:
         rng = np.random.default_rng(seed)
-        plates = o.PlateOptics.sample(gen, rng), o.PlateOptics.sample(gen, rng)
+        plates = sample_plate(gen, rng), sample_plate(gen, rng)
         for gap in gaps_mm:
             truth = random_start(rng, gap * MM)
-            clean = o.facing_readings(gen, truth, *plates)
-            readings = o.ambient_subtracted(clean, 60.0, 60.0, rng).astype(float)
+            clean = facing_readings(gen, truth, *plates)
+            readings = ambient_subtracted(clean, 60.0, 60.0, rng).astype(float)
             est = mr.estimate_offset(gen, readings, ambient=60.0, **kw)
             err = est.offset - truth
             rows.append((est.converged, np.linalg.norm(err[:3]) / MM,
@@ -215,10 +218,10 @@ def test_computed_offset_fails_on_g2_part_variation_but_g3_stays_usable() -> Non
 
 def test_gain_fit_recovers_offset_and_gains_on_gain_only_variation() -> None:
     rng = np.random.default_rng(11)
-    spec = o.VariationSpec(position_sigma=0.0, tilt_sigma=0.0, gain_sigma=0.15)
-    p1, p2 = o.PlateOptics.sample("G3", rng, spec), o.PlateOptics.sample("G3", rng, spec)
+    spec = VariationSpec(position_sigma=0.0, tilt_sigma=0.0, gain_sigma=0.15)
+    p1, p2 = sample_plate("G3", rng, spec), sample_plate("G3", rng, spec)
     truth = offset((20.0, 2.0, -3.0), (4.0, -2.0, 3.0))
-    readings = o.facing_readings("G3", truth, p1, p2)
+    readings = facing_readings("G3", truth, p1, p2)
     plain = mr.estimate_offset("G3", readings)
     fitted = mr.estimate_offset("G3", readings, gain_prior=0.15)
     names, _ = mr.part_incidence("G3")
@@ -268,7 +271,7 @@ def test_centering_pairs_hold_as_their_own_dimension_changes(gen: str, gaps) -> 
         span = np.linspace(-0.008, 0.008, 7) if d < 3 else np.radians(np.linspace(-20, 20, 7))
         for gap in gaps:
             for v in span:
-                p = o.aligned_offset(gap)
+                p = aligned_offset(gap)
                 p[d] += v
                 total = mr.centering_model(gen, p).sum()
                 assert total > 50
@@ -276,7 +279,7 @@ def test_centering_pairs_hold_as_their_own_dimension_changes(gen: str, gaps) -> 
         # ... and the pair is informative: some other dimension unbalances it.
         worst = 0.0
         for other in set(range(1, 6)) - {d}:
-            p = o.aligned_offset(gaps[len(gaps) // 2])
+            p = aligned_offset(gaps[len(gaps) // 2])
             p[other] += 0.003 if other < 3 else math.radians(8)
             worst = max(worst, np.max(np.abs(imbalance(gen, p)[rows]))
                         / mr.centering_model(gen, p).sum())
@@ -287,14 +290,14 @@ def test_g3_equations_hold_under_every_dimension_stated_and_no_other() -> None:
     names, cmat = mr.equation_matrix("G3")
     labels = mr.centering_labels("G3")
     assert len(labels) == 32 and len(set(labels)) == 32
-    assert labels[:16] == tuple(f"1{lab.replace('>', '>2')}" for lab in o.reading_labels("G3"))
+    assert labels[:16] == tuple(f"1{lab.replace('>', '>2')}" for lab in reading_labels("G3"))
     for row in cmat:                                   # U and V: same number of terms
         assert row.sum() == 0 and set(np.unique(row)) <= {-1.0, 0.0, 1.0}
     for n, name in enumerate(names):
         holds = set()
         for d, dim in enumerate(DIMS, start=1):
             span = np.linspace(-0.006, 0.006, 5) if d < 3 else np.radians(np.linspace(-15, 15, 5))
-            offs = np.stack([o.aligned_offset(g) for g in (0.004, 0.02, 0.04) for _ in span])
+            offs = np.stack([aligned_offset(g) for g in (0.004, 0.02, 0.04) for _ in span])
             offs[:, d] += np.tile(span, 3)
             r = mr.centering_model("G3", offs)
             if np.all(np.abs(r @ cmat[n]) < 1e-9 * r.sum(axis=1)):
@@ -330,7 +333,7 @@ def test_centering_step_is_the_papers_gauss_newton_step() -> None:
     assert st.energy_x == pytest.approx(0.5 * np.sum(r ** 2))
     # One undamped step from a small offset lands much closer to centred (mm / degrees).
     def off(q: np.ndarray) -> float:
-        return float(np.linalg.norm((q - o.aligned_offset(0.03))[1:] / mr.SCALE[1:]))
+        return float(np.linalg.norm((q - aligned_offset(0.03))[1:] / mr.SCALE[1:]))
 
     after = p.copy()
     after[1:] += st.delta[1:]
@@ -349,15 +352,15 @@ def test_centering_step_is_small_gated_and_holds_where_it_cannot_see() -> None:
     assert np.sign(st.delta[1]) == -1 and np.sign(st.delta[2]) == 1     # back toward centre
     assert abs(st.gap - 0.020) < 0.002                                  # fitted from readings
     # Centred: the gap closes.
-    st = mr.centering_step("G3", mr.centering_model("G3", o.aligned_offset(0.02)))
+    st = mr.centering_step("G3", mr.centering_model("G3", aligned_offset(0.02)))
     assert st.centred and st.delta[0] < 0 and np.allclose(st.delta[1:], 0, atol=1e-12)
     # G3 below 10 mm: opposite pairs saturated, so everything but x is held.
     p = offset((6.0, 2.0, 1.0), (3.0, 2.0, -2.0))
-    st = mr.centering_step("G3", np.minimum(mr.centering_model("G3", p), o.ADC_MAX))
+    st = mr.centering_step("G3", np.minimum(mr.centering_model("G3", p), ADC_MAX))
     assert not any(st.used[st.names.index(n)] for n in mr.ANGLE_SENSING["G3"])
     assert np.all(st.delta[1:] == 0) and st.delta[0] < 0
     # G2 never closes its gap estimate below the blind distance (+ margin) ...
-    st = mr.centering_step("G2", mr.centering_model("G2", o.aligned_offset(0.026)), gap=0.026)
+    st = mr.centering_step("G2", mr.centering_model("G2", aligned_offset(0.026)), gap=0.026)
     assert st.delta[0] == pytest.approx(mr.G2_MIN_GAP - 0.026)
     # ... and past its curves' peak holds the rest and closes in.
     p = offset((40.0, 2.0, 1.0), (3.0, 2.0, -2.0))
@@ -385,7 +388,7 @@ def test_repeated_centering_brings_g2_within_short_range_tolerance_at_a_gap() ->
             gap_mm, lateral, angle = errors(p)
             assert lateral < 3.0 and angle < 8.0, (start, lateral, angle)
             assert lateral < 0.5 and angle < 1.0     # nominal plates: much better than that
-            assert o.G2_BLIND_GAP / MM < gap_mm < gap / MM, gap_mm
+            assert G2_BLIND_GAP / MM < gap_mm < gap / MM, gap_mm
 
 
 @pytest.mark.parametrize("gen,gap,steps", [("G2", 0.032, 60), ("G3", 0.015, 60)])
@@ -397,7 +400,7 @@ def test_centering_is_robust_to_part_variation(gen: str, gap: float, steps: int)
     seeds = range(10)
     for seed in seeds:
         rng = np.random.default_rng(seed)
-        plates = o.PlateOptics.sample(gen, rng), o.PlateOptics.sample(gen, rng)
+        plates = sample_plate(gen, rng), sample_plate(gen, rng)
         start = random_start(rng, gap)
         p = run_centering(gen, start, steps, plates, rng,
                           gap_estimate=gap if gen == "G2" else None)
@@ -406,7 +409,7 @@ def test_centering_is_robust_to_part_variation(gen: str, gap: float, steps: int)
         within += lateral < 3.0 and angle < 8.0
     assert within >= len(seeds) - 1
     if gen == "G2":
-        assert all(f > o.G2_BLIND_GAP / MM for f in finals)
+        assert all(f > G2_BLIND_GAP / MM for f in finals)
     else:
         assert np.median(finals) < 3.0              # G3 closes the gap too
 
@@ -415,9 +418,9 @@ def test_centering_is_robust_to_part_variation(gen: str, gap: float, steps: int)
 
 def test_choose_method_uses_computed_offset_only_in_its_band() -> None:
     def g3(gap_mm: float) -> np.ndarray:
-        return o.adc(o.facing_readings("G3", o.aligned_offset(gap_mm * MM))).astype(float)
+        return adc(facing_readings("G3", aligned_offset(gap_mm * MM))).astype(float)
 
-    assert mr.choose_method("G2", o.facing_readings("G2", o.aligned_offset(0.03))).method \
+    assert mr.choose_method("G2", facing_readings("G2", aligned_offset(0.03))).method \
         == "centering"
     for gap in (15.0, 30.0, 45.0):
         choice = mr.choose_method("G3", g3(gap))
@@ -432,5 +435,5 @@ def test_choose_method_uses_computed_offset_only_in_its_band() -> None:
     choice = mr.choose_method("G3", g3(70.0), far)
     assert choice.method == "centering" and choice.gap == pytest.approx(far.gap)
     # 32 centering readings work too.
-    both = np.minimum(mr.centering_model("G3", o.aligned_offset(0.03)), o.ADC_MAX)
+    both = np.minimum(mr.centering_model("G3", aligned_offset(0.03)), ADC_MAX)
     assert mr.choose_method("G3", both).method == "computed_offset"

@@ -4,7 +4,8 @@ On hardware there is no ground truth, so a controller that peeks could not
 move there. Three proofs:
 
 * the import audit: code under modules/ and coordinator/ imports nothing of
-  ``physics`` but the nominal datasheet (``physics.optics``' nominal model),
+  ``physics`` but the parts' datasheet (``physics.parts``: geometry, the
+  generations' datasheets, the nominal IR model),
   nothing of ``deploy`` and not MuJoCo, however it imports (``import x.y``,
   ``from x import y``, relative imports, ``importlib``), and never names the
   truth topic;
@@ -32,8 +33,8 @@ from physics.trial import trial_scenario
 from tests.conftest import ROOT, SCENARIOS
 
 ROBOT_SIDE = ("modules", "coordinator")
-# The parts' datasheet, which real firmware has too: the nominal IR model.
-DATASHEET = ("physics.optics", "physics.parts")
+# The parts' datasheet, which real firmware has too: geometry, datasheets, the nominal IR model.
+DATASHEET = ("physics.parts",)
 FORBIDDEN_ROOTS = ("physics", "deploy", "mujoco")
 IMPORT_FUNCTIONS = ("import_module", "__import__")
 
@@ -100,6 +101,11 @@ def test_robot_side_code_imports_nothing_of_the_world(path: Path) -> None:
 @pytest.mark.parametrize("source", [
     "from physics import server",
     "from physics import optics, trial",
+    "from physics import optics",
+    "import physics.optics",
+    "from physics.optics import sample_plate",
+    "from physics import parts, trial",
+    "import physics.partsx",
     "import physics.trial",
     "import physics.latch as latch",
     "from physics.scenario import load_scenario",
@@ -117,9 +123,10 @@ def test_the_import_audit_catches_every_way_in(source: str) -> None:
 
 
 @pytest.mark.parametrize("source", [
-    "from physics import optics as o",
-    "from physics.optics import aligned_offset",
-    "import physics.optics",
+    "from physics.parts import geometry",
+    "from physics.parts.mating import aligned_offset",
+    "import physics.parts.ir_model",
+    "from physics.parts.datasheet import datasheet as sheet",
     "from bus.catalogue import JOINT_STATE",
     "from . import medium_range",
 ])

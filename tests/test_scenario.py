@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 
 from bus.errors import ScenarioError
-from physics.scenario import GENERATIONS, load_scenario, parse_scenario
+from physics.parts.datasheet import DATASHEETS
+from physics.scenario import load_scenario, parse_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "scenarios" / "g2_grow_arm.toml"
@@ -68,7 +69,7 @@ def _assert_one_line_error(err: ScenarioError, path: Path, key: str) -> None:
 def test_the_shipped_scenario_loads():
     s = load_scenario(SHIPPED)
     assert s.robot == "grow"
-    assert s.generation is GENERATIONS["G2"]
+    assert s.generation is DATASHEETS["G2"]
     assert s.planar is True
     assert s.seed == 7
     assert [c.name for c in s.chains] == ["arm", "single"]

@@ -1,0 +1,165 @@
+"""The light between two plates, from their parts (nominal or a real plate's own).
+
+The coordinator's model-based methods use :func:`facing_readings` on the
+nominal plates (the datasheet); the world (:mod:`physics.light`) calls
+:func:`intensity_matrix` with each physical plate's parts, drawn by
+:func:`physics.optics.sample_plate`, and its ray casts.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from physics.parts.datasheet import datasheet
+from physics.parts.geometry import Pose, as_transform
+from physics.parts.ir_parts import IntensityModel, PlateLayout
+from physics.parts.mating import offset_transform
+
+Occluded = Callable[[np.ndarray, np.ndarray], bool]
+"""``occluded(p_from, p_to)``: True when something blocks the world segment between them."""
+
+
+@dataclass(frozen=True, eq=False)
+class PlateOptics:
+    """One physical plate: its layout and intensity model with this plate's own part errors.
+
+    Positions/directions are the *actual* ones in the plate frame; gains
+    multiply the model's gain (1 nominal).
+    """
+
+    layout: PlateLayout
+    model: IntensityModel
+    emitter_positions: np.ndarray
+    emitter_directions: np.ndarray
+    emitter_gains: np.ndarray
+    detector_positions: np.ndarray
+    detector_directions: np.ndarray
+    detector_gains: np.ndarray
+
+    @classmethod
+    def nominal(cls, generation: str) -> PlateOptics:
+        """A perfect plate of the generation (no variation)."""
+        g = datasheet(generation).ir.optics
+        lay = g.layout
+        return cls(lay, g.model, lay.emitter_positions, lay.emitter_directions,
+                   np.ones(lay.n_emitters), lay.detector_positions, lay.detector_directions,
+                   np.ones(lay.n_detectors))
+
+
+@lru_cache(maxsize=None)
+def nominal_plate(generation: str) -> PlateOptics:
+    """Cached :meth:`PlateOptics.nominal` (do not mutate its arrays)."""
+    return PlateOptics.nominal(generation)
+
+
+# --------------------------------------------------------------------------- intensity
+
+def _pair_intensity(model: IntensityModel,
+                    e_pos: np.ndarray, e_dir: np.ndarray, e_nrm: np.ndarray, e_gain: np.ndarray,
+                    d_pos: np.ndarray, d_dir: np.ndarray, d_nrm: np.ndarray, d_gain: np.ndarray
+                    ) -> np.ndarray:
+    """Intensity ``(..., n_e, n_d)`` from world parts ``(..., n, 3)`` and normals ``(..., 3)``."""
+    v = d_pos[..., None, :, :] - e_pos[..., :, None, :]
+    r2 = np.einsum("...k,...k->...", v, v)
+    u = v / np.sqrt(np.maximum(r2, 1e-24))[..., None]
+    ce_axis = np.einsum("...ek,...edk->...ed", e_dir, u)
+    ce_norm = np.einsum("...k,...edk->...ed", e_nrm, u)
+    cd_axis = -np.einsum("...dk,...edk->...ed", d_dir, u)
+    cd_norm = -np.einsum("...k,...edk->...ed", d_nrm, u)
+    resp = model.emitter_response(ce_axis, ce_norm) * model.detector_response(cd_axis, cd_norm)
+    gains = e_gain[..., :, None] * d_gain[..., None, :]
+    out = model.gain * gains * resp / (r2 + model.near_radius ** 2)
+    # Light counts only if the detector is in front of the emitter's plate and vice versa.
+    return np.where((ce_norm > 0) & (cd_norm > 0), out, 0.0)
+
+
+def _to_world(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    return np.einsum("...ij,nj->...ni", T[..., :3, :3], pts) + T[..., None, :3, 3]
+
+
+def _dirs_to_world(T: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    return np.einsum("...ij,nj->...ni", T[..., :3, :3], dirs)
+
+
+def intensity_matrix(emitting: PlateOptics, emitting_pose: Pose,
+                     receiving: PlateOptics, receiving_pose: Pose,
+                     occluded: Occluded | None = None) -> np.ndarray:
+    """Noise-free intensity (counts, no ambient, not quantised) at each detector of
+    ``receiving`` from each emitter of ``emitting`` lit alone: shape ``(n_emitters, n_detectors)``.
+
+    Poses are world transforms of the plate frames (4x4 or (position, rotation));
+    batched poses ``(..., 4, 4)`` give ``(..., n_e, n_d)``. Includes both plates'
+    part errors. ``occluded(p_from, p_to)`` (world emitter and detector
+    positions) is asked only for pairs with light, and zeroes a pair when True.
+    Both plates must share one intensity model (one generation).
+    """
+    if emitting.model != receiving.model:
+        raise ValueError("emitting and receiving plates use different intensity models")
+    Te, Td = as_transform(emitting_pose), as_transform(receiving_pose)
+    e_pos = _to_world(Te, emitting.emitter_positions)
+    d_pos = _to_world(Td, receiving.detector_positions)
+    out = _pair_intensity(emitting.model,
+                          e_pos, _dirs_to_world(Te, emitting.emitter_directions), Te[..., :3, 0],
+                          emitting.emitter_gains,
+                          d_pos, _dirs_to_world(Td, receiving.detector_directions), Td[..., :3, 0],
+                          receiving.detector_gains)
+    if occluded is not None:
+        for idx in zip(*np.nonzero(out)):
+            *batch, e, d = idx
+            b = tuple(batch)
+            if occluded(e_pos[b + (e,)], d_pos[b + (d,)]):
+                out[idx] = 0.0
+    return out
+
+
+# --------------------------------------------------------------------------- facing plates (optics offset)
+
+def reading_labels(generation: str) -> tuple[str, ...]:
+    """Names of the 16 readings of :func:`facing_readings`, in order.
+
+    G2: the paper's ``X_ij`` (III-B): emitter X (A-D) on the *other* plate,
+    receiver i (1, 2) and plate j (1, 2) of that receiver; order
+    ``j, i, X`` (index ``8 (j-1) + 4 (i-1) + X``): A11, B11, C11, D11, A21, ...
+    G3: ``E<edge>>D<edge>``, plate 1's emitter then plate 2's detector, emitter-major.
+    """
+    lay = datasheet(generation).ir.optics.layout
+    if datasheet(generation).ir.paired_slots:
+        return tuple(f"{x}{i}{j}" for j in "12" for i in lay.detector_names
+                     for x in lay.emitter_names)
+    return tuple(f"{e}>{d}" for e in lay.emitter_names for d in lay.detector_names)
+
+
+def facing_readings(generation: str, offset: Sequence[float] | np.ndarray,
+                    plate1: PlateOptics | None = None, plate2: PlateOptics | None = None,
+                    emitting_plate: int = 1) -> np.ndarray:
+    """The 16 noise-free readings (counts, float, not quantised) for plate 2 at ``offset``
+    from plate 1 (the paper's 6-D offset; see :func:`reading_labels` for the order).
+
+    G2: each plate's four emitters lit in turn, read by the other plate's two
+    receivers (2 plates x 2 receivers x 4 emitters). G3: the four emitters of
+    ``emitting_plate`` (1 or 2) lit in turn, read by the other plate's four
+    detectors. Plates default to the nominal model (no variation), which is
+    what model-based estimators use. ``offset`` may be a batch ``(N, 6)``,
+    giving ``(N, 16)``; fully vectorised.
+    """
+    p1 = plate1 or nominal_plate(generation)
+    p2 = plate2 or nominal_plate(generation)
+    T = offset_transform(offset)
+    eye = np.broadcast_to(np.eye(4), T.shape)
+    lead = T.shape[:-2]
+    if datasheet(generation).ir.paired_slots:
+        into_2 = intensity_matrix(p1, eye, p2, T)   # (..., 4 emitters of 1, 2 receivers of 2)
+        into_1 = intensity_matrix(p2, T, p1, eye)   # (..., 4 emitters of 2, 2 receivers of 1)
+        both = np.stack([into_1, into_2], axis=-3)  # (..., j, X, i)
+        return np.swapaxes(both, -1, -2).reshape(lead + (16,))
+    if emitting_plate == 1:
+        m = intensity_matrix(p1, eye, p2, T)
+    elif emitting_plate == 2:
+        m = intensity_matrix(p2, T, p1, eye)
+    else:
+        raise ValueError(f"emitting_plate is 1 or 2, got {emitting_plate}")
+    return m.reshape(lead + (16,))
