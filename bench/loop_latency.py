@@ -53,7 +53,7 @@ TIP = 7
 def coordinator(endpoint: str, ready: "mp.synchronize.Event", stop: "mp.synchronize.Event") -> None:
     """The docking task in medium range, stepping once per complete pair of IR sample sets."""
     from coordinator.docking import MEDIUM_END_GAP_M
-    from modules.robot_bus import RobotBusPort
+    from bus.port import RobotBusPort
     from physics.parts.geometry import invert
     from physics.parts.mating import offset_transform
 

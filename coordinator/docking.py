@@ -57,8 +57,8 @@ from coordinator.ir_readings import ReadingAssembler
 from coordinator.kinematics import DHChain, IKResult, solve_ik
 from coordinator.memory import BusMemory
 from coordinator.topology import Topology
-from modules.config import FirmwareConfig
-from modules.robot_bus import RobotBusPort
+from bus.flash import FirmwareConfig
+from bus.port import RobotBusPort
 from physics.parts.mating import aligned_offset, offset_transform
 from physics.parts.geometry import invert, quarter_rot_x, transform, wrap_angle
 from physics.parts.mating import mated_pose, nearest_orientation, offset_of
@@ -146,17 +146,17 @@ class Dock:
         self._centering_error = (0.0, 0.0)
         self.config, self.epoch, self.port, self.task = config, epoch, port, task
         self.gen = config.generation
-        self.moving, self.target = int(task["moving"]), int(task["target"])
+        self.moving, self.target = task.moving, task.target
         # The docking plates: the moving chain's tip B, and the target's B (a
         # chain tip) or A (a cradled chain's first plate: closing a loop).
         self.moving_face: Face = (self.moving, 1)
-        self.target_face: Face = (self.target, int(task.get("target_face", 1)))
+        self.target_face: Face = (self.target, task.target_face)
         self.faces = [self.moving_face, self.target_face]
-        self.planar = bool(task.get("planar", False))
+        self.planar = config.planar
         self.mode = "planar" if self.planar else "pose"
-        self.phases = list(task.get("phases", ["long_range"]))
-        self.gap = task.get("approach_gap_mm", 0.0) / 1000 or APPROACH_GAP_M[self.gen]
-        self.speed = math.radians(task.get("max_speed_deg_s", 45.0))
+        self.phases = list(task.phases)
+        self.gap = task.approach_gap_mm / 1000 or APPROACH_GAP_M[self.gen]
+        self.speed = task.max_speed_rad_s
         self.live = live or (lambda: config.robot_module_ids)
         self.memory = memory or BusMemory()
         self.angles: dict[int, float] = dict(self.memory.angles)
@@ -190,14 +190,11 @@ class Dock:
         self._script = self._run()
 
     # ------------------------------------------------------------------ model
-    def _chain_cfg(self, module: int) -> dict[str, Any]:
-        return next(c for c in self.config.chains
-                    if any(link[1] == module for link in c["links"]))
-
     def _chain_of(self, tip: int) -> DHChain:
-        cfg = self._chain_cfg(tip)
-        base = transform(cfg["base_position_m"], [math.radians(v) for v in cfg["base_rpy_deg"]])
-        chain = DHChain.from_topology([tuple(link) for link in cfg["links"]],
+        cfg = self.config.chain_of(tip)
+        base = transform(cfg.base_position_m, [math.radians(v) for v in cfg.base_rpy_deg])
+        chain = DHChain.from_topology([(link.kind, link.module_id, link.alpha_deg)
+                                       for link in cfg.links],
                                       self.config.module_length_m, base,
                                       self.config.joint_limit_rad)
         # A module that died holds its last angle (its brake): IK must not move it.
@@ -211,10 +208,9 @@ class Dock:
     def _configured_topology(self) -> Topology:
         topo = Topology(self.config.robot_module_ids)
         for cfg in self.config.chains:
-            links = cfg["links"]
-            for prev, link in zip(links, links[1:]):
-                if prev[0] == "segment" and link[0] == "segment":
-                    topo.join((prev[1], 1), (link[1], 0), int(link[2]) // 90)
+            for prev, link in zip(cfg.links, cfg.links[1:]):
+                if prev.kind == "segment" and link.kind == "segment":
+                    topo.join((prev.module_id, 1), (link.module_id, 0), link.alpha_deg // 90)
         return topo
 
     def _change_topology(self, a: Face, b: Face, joined: bool) -> None:
@@ -365,7 +361,7 @@ class Dock:
         self.dead |= gone
         self._hold(self.angles)            # stop moving first
         needed = set(self.chains[self.moving].module_ids) | {self.moving, self.target}
-        if gone & needed and self.task.get("on_module_loss", "end") != "continue":
+        if gone & needed and self.task.on_module_loss != "continue":
             self._fail(PhaseFailed(pb.REASON_MODULE_LOST, min(gone & needed)))
             return
         # Go on with the dead joints braked where they were.
@@ -556,7 +552,7 @@ class Dock:
             yield
 
     def _medium_range(self) -> Script:
-        method_name = self.task.get("medium_method", "auto")
+        method_name = self.task.medium_method
         method_id = {"auto": pb.METHOD_AUTO, "centering": pb.METHOD_CENTERING,
                      "computed_offset": pb.METHOD_COMPUTED_OFFSET}[method_name]
         self._begin(pb.MEDIUM_RANGE, method_id)
@@ -885,10 +881,10 @@ class Dock:
     # ---------------------------------------------------------------- release
     def _release(self) -> Script:
         self._begin(pb.RELEASE, pb.METHOD_RELEASE)
-        face = tuple(self.task["release"])
+        face = self.task.release
         undock = face in self.faces
         if undock and self.topology.would_split(self.moving_face) \
-                and not self.task.get("allow_split", False):
+                and not self.task.allow_split:
             raise PhaseFailed(pb.REASON_RELEASE_SPLITS)
         faces = list(self.faces) if undock else [face]
         for f in faces:

@@ -11,8 +11,8 @@ from coordinator.debug import DebugChannel
 from coordinator.election import Election, elect
 from coordinator.memory import BusMemory
 from coordinator.tasks import TASKS
-from modules.config import FirmwareConfig
-from modules.robot_bus import RobotBusPort
+from bus.flash import FirmwareConfig
+from bus.port import RobotBusPort
 
 
 class CoordinatorRole:
@@ -23,7 +23,7 @@ class CoordinatorRole:
                  live: Callable[[], Iterable[int]] | None = None,
                  debug: DebugChannel | None = None) -> None:
         self.election = election
-        kind = config.task.get("kind", "scripted_motion")
+        kind = config.task.kind
         port.listen(JOINT_STATE)
         self.task = TASKS[kind](config, election.epoch, port, memory=memory, live=live,
                                 debug=debug)

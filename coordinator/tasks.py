@@ -10,8 +10,8 @@ from google.protobuf.message import Message
 from bus.catalogue import JOINT_COMMAND, JOINT_STATE, MISSION, Topic
 from bus.proto import polybot_pb2 as pb
 from coordinator.docking import Dock
-from modules.config import FirmwareConfig
-from modules.robot_bus import RobotBusPort
+from bus.flash import FirmwareConfig, Task
+from bus.port import RobotBusPort
 
 STATUS_PERIOD_S = 1.0
 SETTLE_S = 0.3           # every joint must stay at target this long
@@ -21,10 +21,10 @@ STALL_S = 10.0           # no joint came closer for this long: the task failed
 class ScriptedMotion:
     """Command every listed joint to its target; succeed when all have settled there."""
 
-    def __init__(self, task: dict[str, Any], epoch: int, port: RobotBusPort) -> None:
-        self.targets = {int(k): math.radians(v) for k, v in task.get("targets_deg", {}).items()}
-        self.tolerance = math.radians(task.get("tolerance_deg", 1.0)) / 2
-        self.speed = math.radians(task.get("max_speed_deg_s", 45.0))
+    def __init__(self, task: Task, epoch: int, port: RobotBusPort) -> None:
+        self.targets = {m: math.radians(v) for m, v in task.targets_deg.items()}
+        self.tolerance = math.radians(task.tolerance_deg) / 2
+        self.speed = task.max_speed_rad_s
         self.epoch, self.port = epoch, port
         self.state = pb.MISSION_RUNNING
         self.sent = False

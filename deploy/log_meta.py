@@ -20,7 +20,7 @@ from pathlib import Path
 
 from bus.log.writer import Attachment
 from bus.recorder import LogDescription
-from modules.config import ModuleConfig
+from bus.flash import ModuleConfig
 from physics.scenario import Scenario
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -12,7 +12,7 @@ from __future__ import annotations
 from bus.catalogue import FACE_CONTACT
 from bus.proto import polybot_pb2 as pb
 from modules.hardware import FaceLink
-from modules.robot_bus import RobotBusPort
+from bus.port import RobotBusPort
 from physics.parts.datasheet import datasheet
 
 HELLO_PERIOD_S = 1.0

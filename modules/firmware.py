@@ -16,10 +16,10 @@ from google.protobuf.message import Message
 
 from bus.catalogue import FLOAT32_SLACK, JOINT_COMMAND, JOINT_STATE, Topic
 from bus.proto import polybot_pb2 as pb
-from modules.config import FirmwareConfig
+from bus.flash import FirmwareConfig
 from modules.fencing import fence_problem
 from modules.hardware import SegmentHardware
-from modules.robot_bus import RobotBusPort
+from bus.port import RobotBusPort
 
 
 

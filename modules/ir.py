@@ -26,7 +26,7 @@ from bus.catalogue import IR_SAMPLES, SLOT_ASSIGN, SLOT_SYNC, Topic
 from bus.proto import polybot_pb2 as pb
 from modules.fencing import fence_problem
 from modules.hardware import IrHardware
-from modules.robot_bus import RobotBusPort
+from bus.port import RobotBusPort
 from physics.parts.datasheet import datasheet
 
 EMITTERS = 4

@@ -14,7 +14,7 @@ from bus.catalogue import LATCH_COMMAND, LATCH_REPORT, Topic
 from bus.proto import polybot_pb2 as pb
 from modules.fencing import fence_problem
 from modules.hardware import LatchHardware, LatchReading
-from modules.robot_bus import RobotBusPort
+from bus.port import RobotBusPort
 
 SMA_CURRENT_A = 0.25     # the SMA model's nominal current (physics/latch.py, assumed)
 OVERHEAT_C = 130.0       # cut the current above this wire temperature (assumed)

@@ -16,7 +16,7 @@ from bus.can.clock import FollowingClock
 from bus.child import (add_zenoh_args, exit_on_signals, open_child_transport, watch_parent,
                        write_can_report)
 from bus.node import Node
-from modules.config import ModuleConfig
+from bus.flash import ModuleConfig
 from modules.runtime import ModuleRuntime
 
 

@@ -13,13 +13,13 @@ from coordinator.debug import DebugChannel
 from coordinator.election import Election, Elector
 from coordinator.memory import REMEMBERED, BusMemory
 from coordinator.role import CoordinatorRole
-from modules.config import ModuleConfig
+from bus.flash import ModuleConfig
 from modules.emulated import EmulatedSegment
 from modules.firmware import SegmentFirmware
 from modules.face_talk import FaceTalk
 from modules.ir import IrDriver
 from modules.latch_driver import LatchDriver
-from modules.robot_bus import RobotBusPort
+from bus.port import RobotBusPort
 
 log = logging.getLogger("polybot.module")
 

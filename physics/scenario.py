@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from bus.catalogue import ROBOT_NAME
 from bus.errors import ScenarioError
+from bus.flash import DOCK_PHASES, MEDIUM_METHODS, MODULE_LOSS, TASK_KINDS, Task
 from physics.parts.datasheet import DATASHEETS, Datasheet
 
 
@@ -99,41 +100,6 @@ class EvalSettings:
 
 
 @dataclass(frozen=True)
-class Task:
-    """What the coordinator is asked to do. ``scripted_motion``: move joints to targets."""
-
-    kind: str = "scripted_motion"
-    targets_deg: dict[int, float] = field(default_factory=dict)
-    # dock: the chain tip of module `moving` docks on the chain tip of `target`.
-    moving: int = 0
-    target: int = 0
-    # Which plate of `target` the moving plate B docks on: 1 (its plate B, a
-    # chain tip) or 0 (plate A of a chain's first segment on a cradle: a loop).
-    target_face: int = 1
-    phases: tuple[str, ...] = ("long_range",)
-    approach_gap_mm: float = 0.0    # 0: the middle of the generation's IR band
-    tolerance_deg: float = 1.0
-    max_speed_deg_s: float = 45.0
-    # Medium range (paper III-B, IV-B): "centering", "computed_offset" or
-    # "auto" (computed offset inside its well-conditioned band, else centering).
-    medium_method: str = "auto"
-    # What to release once latched: (module, face). The moving/target faces
-    # undo the dock; the first plate of a "latched" chain leaves its frame.
-    release: tuple[int, int] | None = None
-    # A release that would split the robot in two is refused unless named here.
-    allow_split: bool = False
-    # What the launcher does when a module's process dies: "end" the run
-    # (report and stop), or "continue" (the robot elects a new coordinator
-    # if it must, and goes on without that module).
-    on_module_loss: str = "end"
-
-    @property
-    def docking_faces(self) -> tuple[tuple[int, int], tuple[int, int]]:
-        """The moving plate and the plate it docks on, as (module, face)."""
-        return (self.moving, 1), (self.target, self.target_face)
-
-
-@dataclass(frozen=True)
 class Scenario:
     path: str
     robot: str
@@ -181,11 +147,8 @@ _CHAIN_KEYS = {"name", "base_position_mm", "base_rpy_deg", "links", "alpha_deg",
                "module_ids", "mount", "frame_error_mm", "frame_error_deg"}
 _TIME_KEYS = {f for f in TimeSettings.__dataclass_fields__}
 _TASK_KEYS = {f for f in Task.__dataclass_fields__}
-TASK_KINDS = ("scripted_motion", "dock")
-DOCK_PHASES = ("long_range", "medium_range", "short_range", "latch", "release")
-MEDIUM_METHODS = ("auto", "centering", "computed_offset")
+DEFAULT_TASK = Task()   # every default of [task], written once (bus/flash.py)
 MOUNTS = ("bolted", "latched", "cradle")
-MODULE_LOSS = ("end", "continue")
 
 
 class _Reader:
@@ -445,7 +408,7 @@ def _chain_tip(chains: list[Chain], module: int) -> bool:
 def _parse_task(path: str, table: dict[str, Any], ids: list[int], joint_limit: float,
                 chains: list[Chain] | None = None) -> Task:
     r = _Reader(path, table, "task.", _TASK_KEYS)
-    kind = r.get("kind", str, "scripted_motion")
+    kind = r.get("kind", str, DEFAULT_TASK.kind)
     if kind not in TASK_KINDS:
         raise r.error("kind", f"unknown task {kind!r}", f"use one of: {', '.join(TASK_KINDS)}")
     raw_targets = r.get("targets_deg", dict, {})
@@ -461,11 +424,11 @@ def _parse_task(path: str, table: dict[str, Any], ids: list[int], joint_limit: f
             raise r.error(f"targets_deg.{key}", f"{value:g} exceeds the joint limit {joint_limit:g}",
                           "keep targets within joint_limit_deg")
         targets[int(key)] = float(value)
-    moving = target = 0
-    target_face = 1
-    phases: tuple[str, ...] = ("long_range",)
+    moving, target = DEFAULT_TASK.moving, DEFAULT_TASK.target
+    target_face = DEFAULT_TASK.target_face
+    phases = DEFAULT_TASK.phases
     if kind == "dock":
-        target_face = r.get("target_face", int, 1)
+        target_face = r.get("target_face", int, DEFAULT_TASK.target_face)
         if target_face not in (0, 1):
             raise r.error("target_face", f"{target_face} is not a face",
                           "use 1 (plate B of a chain tip) or 0 (plate A of a cradled chain)")
@@ -483,7 +446,7 @@ def _parse_task(path: str, table: dict[str, Any], ids: list[int], joint_limit: f
         moving, target = int(table["moving"]), int(table["target"])
         if moving == target:
             raise r.error("target", "a chain tip cannot dock with itself", "name another module")
-        phases = tuple(r.get("phases", list, ["long_range"]))
+        phases = tuple(r.get("phases", list, list(DEFAULT_TASK.phases)))
         for ph in phases:
             if ph not in DOCK_PHASES:
                 raise r.error("phases", f"unknown phase {ph!r}", f"use: {', '.join(DOCK_PHASES)}")
@@ -491,11 +454,11 @@ def _parse_task(path: str, table: dict[str, Any], ids: list[int], joint_limit: f
         if list(phases) != want:
             raise r.error("phases", f"{list(phases)} is not a run of the docking phases in order",
                           f"list them in order from the first, e.g. {want}")
-    method = r.get("medium_method", str, "auto")
+    method = r.get("medium_method", str, DEFAULT_TASK.medium_method)
     if method not in MEDIUM_METHODS:
         raise r.error("medium_method", f"unknown method {method!r}",
                       f"use one of: {', '.join(MEDIUM_METHODS)}")
-    release = None
+    release = DEFAULT_TASK.release
     if "release" in table:
         raw = r.get("release", list)
         if (len(raw) != 2 or not all(isinstance(v, int) and not isinstance(v, bool) for v in raw)
@@ -515,14 +478,15 @@ def _parse_task(path: str, table: dict[str, Any], ids: list[int], joint_limit: f
     elif "release" in phases:
         raise r.error("phases", "the release phase needs a plate to release",
                       "add release = [module id, face]")
-    on_loss = r.get("on_module_loss", str, "end")
+    on_loss = r.get("on_module_loss", str, DEFAULT_TASK.on_module_loss)
     if on_loss not in MODULE_LOSS:
         raise r.error("on_module_loss", f"unknown policy {on_loss!r}",
                       f"use one of: {', '.join(MODULE_LOSS)}")
     return Task(kind=kind, targets_deg=targets, on_module_loss=on_loss, moving=moving,
                 target=target, target_face=target_face, phases=phases, medium_method=method, release=release,
-                allow_split=r.get("allow_split", bool, False),
-                approach_gap_mm=r.number("approach_gap_mm", 0.0) if "approach_gap_mm" in table
-                else 0.0,
-                tolerance_deg=r.number("tolerance_deg", 1.0, positive=True),
-                max_speed_deg_s=r.number("max_speed_deg_s", 45.0, positive=True))
+                allow_split=r.get("allow_split", bool, DEFAULT_TASK.allow_split),
+                approach_gap_mm=r.number("approach_gap_mm", DEFAULT_TASK.approach_gap_mm)
+                if "approach_gap_mm" in table else DEFAULT_TASK.approach_gap_mm,
+                tolerance_deg=r.number("tolerance_deg", DEFAULT_TASK.tolerance_deg, positive=True),
+                max_speed_deg_s=r.number("max_speed_deg_s", DEFAULT_TASK.max_speed_deg_s,
+                                         positive=True))

@@ -23,7 +23,7 @@ from bus.node import Node
 from bus.proto import polybot_pb2 as pb
 from bus.recorder import LogDescription, McapLog, RecorderRuntime
 from bus.transport import open_transport
-from modules.config import ModuleConfig
+from bus.flash import ModuleConfig
 
 
 def _third_party_classes(log: Path) -> dict[str, type]:

@@ -13,10 +13,10 @@ from bus.backends.local import LocalTransport
 from bus.catalogue import JOINT_COMMAND, JOINT_STATE, MISSION, SCHEMA_VERSION
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
-from modules.config import FirmwareConfig
+from bus.flash import FirmwareConfig, Task
 from modules.firmware import SegmentFirmware
 from modules.hardware import Clock, Joint, SegmentHardware
-from modules.robot_bus import RobotBusPort
+from bus.port import RobotBusPort
 
 ROBOT = "grow"
 GARBAGE = b"\xff" * 11
@@ -276,7 +276,8 @@ def _firmware_config(state_every_ticks: int) -> FirmwareConfig:
         extra["state_every_ticks"] = state_every_ticks
     return FirmwareConfig(
         robot=ROBOT, module_id=MODULE, generation="G2", encoder_counts_per_rev=4096,
-        joint_limit_rad=LIMIT, torque_limit_nm=2.0, default_speed_rad_s=DEFAULT_SPEED,
+        joint_limit_rad=LIMIT, torque_limit_nm=2.0,
+        task=Task(max_speed_deg_s=math.degrees(DEFAULT_SPEED)),
         settle_band_rad=math.radians(0.5), robot_module_ids=(1, MODULE, 3), **extra)
 
 

@@ -304,8 +304,8 @@ def test_a_frame_error_moves_the_frame_but_not_what_the_robot_is_told():
     assert position == pytest.approx([0.203, 0.096, 0.0])
     assert quat == pytest.approx([math.cos(math.pi / 4), 0, 0, math.sin(math.pi / 4)])
     flashed = module_configs(s)[0].firmware.chains[1]
-    assert flashed["base_position_m"] == pytest.approx([0.2, 0.1, 0.0])
-    assert flashed["base_rpy_deg"] == [0, 0, 0]
+    assert flashed.base_position_m == pytest.approx((0.2, 0.1, 0.0))
+    assert flashed.base_rpy_deg == (0, 0, 0)
     raw["chain"][1]["frame_error_deg"] = [4, 0, 0]
     with pytest.raises(ScenarioError, match="only be off in x, y and yaw"):
         parse_scenario(raw)

@@ -33,7 +33,7 @@ from bus.recorder import METADATA_NAME, read_polybot_log
 from deploy.debug.compare import FieldDiff, first_difference
 from deploy.debug.feed import RecordedTransport
 from deploy.log_meta import flash_name
-from modules.config import ModuleConfig
+from bus.flash import ModuleConfig
 
 Selector = Callable[[Topic, int | None, int, int], bool]
 """(topic, the module in the key or None, the header's src, the process's module) -> selected."""

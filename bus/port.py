@@ -21,6 +21,8 @@ from bus.node import Node
 
 
 class RobotBusPort:
+    """A module's port on the robot bus (see the module doc)."""
+
     def __init__(self, node: Node, lockstep: bool,
                  rx_stamp: Callable[[int], int] | None = None) -> None:
         self.node = node
