@@ -52,8 +52,9 @@ TIP = 7
 
 def coordinator(endpoint: str, ready: "mp.synchronize.Event", stop: "mp.synchronize.Event") -> None:
     """The docking task in medium range, stepping once per complete pair of IR sample sets."""
-    from coordinator.docking import MEDIUM_END_GAP_M
     from bus.port import RobotBusPort
+    from coordinator.docking.centering import CenteringPolicy
+    from coordinator.docking.motion import move_face
     from physics.parts.geometry import invert
     from physics.parts.mating import offset_transform
 
@@ -61,7 +62,9 @@ def coordinator(endpoint: str, ready: "mp.synchronize.Event", stop: "mp.synchron
                                                                connect=(endpoint,))),
                 ROBOT, 1, inline=True, name="coordinator")
     dock, _, _ = approach(RobotBusPort(node, lockstep=False))
-    assert dock.ir is not None
+    ctx = dock.ctx
+    assert ctx.ir.readings is not None
+    policy = CenteringPolicy(ctx.sheet, ctx.profile, ctx.planar)
     lock = threading.Lock()
 
     def on_set(msg: pb.IrSampleSet, key: str) -> None:
@@ -74,15 +77,15 @@ def coordinator(endpoint: str, ready: "mp.synchronize.Event", stop: "mp.synchron
     def step(msg: pb.IrSampleSet) -> None:
         with lock:
             now = time.monotonic()
-            dock.ir.add(msg, now)
-            readings = dock.ir.centering_readings(now - 0.1)
-            if readings is None or msg.header.src != dock.target:
+            ctx.ir.add(msg, now)
+            readings = ctx.ir.readings.centering_readings(now - 0.1)
+            if readings is None or msg.header.src != ctx.target:
                 return
-            model = dock._model_offset()
-            p, delta, _ = dock._centering_step(readings, model, MEDIUM_END_GAP_M["G3"])
-            t_m, _ = dock._poses()
+            model = ctx.model_offset()
+            p, delta, _ = policy.centering(readings, model, ctx.profile.medium_end_gap_m)
+            t_m, _ = ctx.poses()
             goal = t_m @ invert(offset_transform(p)) @ offset_transform(p + delta)
-            move = dock._move_face(goal, required=False)
+            move = move_face(ctx, goal, required=False)
             next(move)                  # solves the IK and sends the commands
             move.close()
 
@@ -110,18 +113,21 @@ def approach(port: object) -> tuple[object, np.ndarray, np.ndarray]:
     the moving face 2 mm off centre).
     """
     from coordinator.docking import Dock
-    from physics.parts.geometry import transform
+    from coordinator.docking.long_range import plan
+    from coordinator.docking.motion import ik
     from deploy.flash import module_configs
+    from physics.parts.geometry import transform
     from physics.scenario import load_scenario
 
     config = module_configs(load_scenario(SCENARIO))[0].firmware
     dock = Dock(config, 1, port)   # type: ignore[arg-type]
-    dock.angles = {m: 0.0 for m in config.robot_module_ids}
-    chain = dock.chains[dock.moving]
-    result = dock._ik(chain, dock._plan(), dock._theta(chain))
-    dock.angles.update(zip(chain.module_ids, (float(t) for t in result.theta)))
-    dock._new_assembler()
-    t_m, t_t = dock._poses()
+    ctx = dock.ctx
+    ctx.angles = {m: 0.0 for m in config.robot_module_ids}
+    chain = ctx.model.mover
+    result = ik(ctx, chain, plan(ctx), ctx.theta(chain))
+    ctx.angles.update(zip(chain.module_ids, (float(t) for t in result.theta)))
+    ctx.ir.renew(ctx.orientation)
+    t_m, t_t = ctx.poses()
     return dock, t_t, t_m @ transform((0.0, 0.002, 0.0))
 
 

@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from coordinator import kinematics as kin
+from coordinator.kinematics import residuals
 from coordinator.kinematics import ChainLink, DHChain, IKOptions, solve_ik, solve_loop
 from physics.parts.geometry import FLIP, invert, rot_x, rot_z, rotation_vector, trans_x, transform
 from physics.parts.mating import (PlatePose, face_offset, incremental_goal, mated_pose,
@@ -271,7 +271,7 @@ def test_newton_matrix_matches_finite_differences(mode: str) -> None:
     # The rotation rows are exact at zero error (d log R = identity there).
     goal = chain.fk(theta) if mode == "pose" else chain.fk(rng.uniform(-1, 1, 9))
     plane = random_base(rng)
-    residual = kin._tip_residual(chain, mode, goal, plane, 0.7)
+    residual = residuals.tip_residual(chain, mode, goal, plane, 0.7)
     jac = residual(theta)[1]
     h = 1e-6
     for i in range(9):
@@ -496,7 +496,7 @@ def test_loop_between_inner_faces_with_both_ends_moving() -> None:
         goal = mated_pose(anchor, 0)
         jv, jw = flat._columns(z, p, pose[:3, 3], n2)
         gjv, gjw = flat._columns(z, p, goal[:3, 3], n1)
-        e, j, _, _ = kin._task_rows("planar", pose, jv, jw, goal, gjv, gjw, flat._pre, L3)
+        e, j, _, _ = residuals.task_rows("planar", pose, jv, jw, goal, gjv, gjw, flat._pre, L3)
         return e, j
 
     _, j_planar = rows(theta)

@@ -56,13 +56,16 @@ def test_a_run_over_can_reruns_identically(tmp_path: Path) -> None:
 
 
 def test_a_changed_constant_diverges_at_the_tick_it_first_matters(grow_run, monkeypatch) -> None:
-    """The coordinator re-syncs the IR slots every SYNC_PERIOD_S; change it, see where."""
-    import coordinator.docking as docking
+    """The coordinator re-syncs the IR slots every sync_period_s; change it, see where."""
+    import dataclasses
+
+    from coordinator.docking import profile
 
     _, run = grow_run
     syncs = [pb.SlotSync.FromString(m.data).header.stamp_ns
              for m in LogReader(run).messages("/bus/slot_sync/1$")]
-    monkeypatch.setattr(docking, "SYNC_PERIOD_S", 0.51)
+    monkeypatch.setitem(profile.PROFILES, "G2",
+                        dataclasses.replace(profile.PROFILES["G2"], sync_period_s=0.51))
     result = rerun(run, 1)
     d = result.divergence
     assert d is not None

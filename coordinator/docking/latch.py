@@ -1,0 +1,85 @@
+"""Latch (paper III-C, III-D, IV-C): the latches closed and confirmed, then the press relaxed.
+
+An SMA (G2) latch is let close over the pins (the spring), then the face
+wiggles (the paper's order, III-D: "after the latches are allowed to close,
+it is beneficial to add orthogonal perturbations"), and if the latches still
+hold nothing they open and the face presses again. Confirmed from the latch
+reports and the IR: plates blind at contact (G2) read nothing, plates that
+see each other docked (G3) read at full strength and say who they are. Then
+the joints are held where they are, again and again for a moment, so they
+give way to the latch, and the connection joins the robot's topology.
+"""
+
+from __future__ import annotations
+
+from bus.proto import polybot_pb2 as pb
+from coordinator.docking.context import DockContext
+from coordinator.docking.motion import move_face, press, wait_latches, wiggle
+from coordinator.docking.phase import Done, Phase, PhaseFailed, Script
+
+
+def confirmed(ctx: DockContext) -> bool:
+    """Latched by the latch sensors, and the IR agrees (paper III-C, IV-C)."""
+    if not ctx.latched():
+        return False
+    peak = ctx.ir.peak(ctx.now - 0.5)
+    if ctx.sheet.ir.blind_gap_m is not None:
+        # Recessed parts are blind at contact: docked plates read nothing.
+        return bool(peak) and max(peak.values()) < ctx.profile.ir_seen_counts
+    # Docked plates see each other at full strength, and say who they are.
+    peer = ctx.contacts.get(ctx.moving_face)
+    return (bool(peak) and min(peak.values()) >= ctx.profile.docked_counts
+            and (peer is None or peer[0] == ctx.target))
+
+
+class Latch(Phase):
+    phase = pb.LATCH
+
+    def method(self, ctx: DockContext) -> int:
+        return pb.METHOD_LATCHING
+
+    def run(self, ctx: DockContext) -> Script:
+        p = ctx.profile
+        faces = ctx.faces
+        if not ctx.sheet.latch.passive:
+            for attempt in range(p.short_tries):
+                for face in faces:
+                    ctx.latch(face, pb.LATCH_ACTION_CLOSE)
+                start = ctx.now
+                ctx.wait_for(pb.REASON_NOT_LATCHED, attempt, p.short_tries)
+                while ctx.now - start < p.latch_wait_s and not ctx.latched():
+                    yield
+                # Paper III-D: "after the latches are allowed to close, it is beneficial
+                # to add orthogonal perturbations ("wiggling") to ensure a proper fit".
+                if not ctx.latched():
+                    yield from wiggle(ctx, ctx.pressed_at)
+                if ctx.latched():
+                    break
+                # Still not latched: the pins were not home. Open, press again, close.
+                for face in faces:
+                    ctx.latch(face, pb.LATCH_ACTION_OPEN)
+                if not (yield from wait_latches(ctx, pb.LATCH_OPEN, faces, p.sma_wait_s)):
+                    raise PhaseFailed(*ctx.waiting)
+                yield from move_face(ctx, ctx.press_from[0], required=False)
+                yield from press(ctx, *ctx.press_from, wiggling=False)
+        start = ctx.now
+        ctx.wait_for(pb.REASON_LATCH_UNCONFIRMED, 0.0, 0.0)
+        while not confirmed(ctx):
+            if ctx.now - start > p.confirm_s:
+                if not ctx.latched():
+                    raise PhaseFailed(pb.REASON_NOT_LATCHED, p.short_tries, p.short_tries)
+                raise PhaseFailed(pb.REASON_LATCH_UNCONFIRMED)
+            yield
+        # Latched: stop pressing, then give way to the latch for a moment (hold
+        # where the joints are, again and again) so that the joints settle
+        # where the closed chain puts them rather than fight it. The robot has
+        # one more connection.
+        start = next_hold = ctx.now
+        while ctx.now - start < p.relax_s:
+            if ctx.now >= next_hold:
+                ctx.hold(ctx.model.mover.module_ids)
+                next_hold += p.relax_every_s
+            yield
+        ctx.hold(ctx.model.mover.module_ids)
+        ctx.change_topology(ctx.moving_face, ctx.target_face, joined=True)
+        return Done(pb.METHOD_LATCHING, "latched, confirmed by the latch sensors and the IR")

@@ -1,0 +1,91 @@
+"""Long range (paper III-A, IV-A): inverse kinematics to the middle of the IR band, then a spiral.
+
+The kinematic model of both chains (configuration and sensed angles), the
+goal the mated pose backed off to the approach gap, IK (Newton/SVD), and the
+joints commanded there. The two faces get their emitter slots first. It ends
+when each face sees the other; if they do not, goals on rings around the
+first one (a spiral search), until they do. A goal beyond the moving chain's
+reach fails before anything moves.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from bus.proto import polybot_pb2 as pb
+from coordinator.docking.context import DockContext
+from coordinator.docking.motion import Motion, move_face
+from coordinator.docking.phase import Done, Phase, PhaseFailed, Script
+from physics.parts.geometry import transform
+from physics.parts.mating import mated_pose, nearest_orientation
+
+
+def plan(ctx: DockContext, lateral: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    """The goal: mated on the target face in the nearest orientation, the approach gap apart,
+    moved ``lateral`` (y, z in the target face's frame); sets ``ctx.orientation``."""
+    t_m, t_t = ctx.poses()
+    ctx.orientation = nearest_orientation(t_m, t_t)
+    return mated_pose(t_t @ transform((0.0, lateral[0], lateral[1])), ctx.orientation, ctx.gap)
+
+
+def check_reach(ctx: DockContext, goal: np.ndarray) -> None:
+    """Before anything moves: a goal beyond the moving chain's reach fails now, with the figures."""
+    chain = ctx.model.mover
+    distance = float(np.linalg.norm(goal[:3, 3] - chain.first_hinge))
+    if distance > chain.reach:
+        raise PhaseFailed(pb.REASON_OUT_OF_REACH, distance * 1e3, chain.reach * 1e3)
+
+
+def look(ctx: DockContext) -> Motion:
+    """Look for the other face for ``acquire_s``: True once each face sees the other."""
+    since = ctx.now
+    while ctx.now - since < ctx.profile.acquire_s:
+        yield
+        peak = ctx.ir.peak(since)
+        ctx.wait_for(pb.REASON_IR_NOT_SEEN, min(peak.values()) if len(peak) == 2 else 0,
+                     ctx.profile.ir_seen_counts)
+        if ctx.ir.sees(since):
+            return True
+    return False
+
+
+def spiral(ctx: DockContext) -> list[tuple[float, float]]:
+    """Lateral offsets (y, z in the target face's frame), ring by ring outwards."""
+    points = []
+    for ring in range(1, ctx.profile.spiral_rings + 1):
+        r = ring * ctx.profile.spiral_step_m
+        if ctx.planar:
+            # In-plane only: a face's z is its hinge axis (DH), so its y lies in the plane.
+            points += [(r, 0.0), (-r, 0.0)]
+        else:
+            n = 4 * ring
+            points += [(r * math.cos(2 * math.pi * i / n), r * math.sin(2 * math.pi * i / n))
+                       for i in range(n)]
+    return points
+
+
+class LongRange(Phase):
+    phase = pb.LONG_RANGE
+
+    def method(self, ctx: DockContext) -> int:
+        return pb.METHOD_INVERSE_KINEMATICS
+
+    def run(self, ctx: DockContext) -> Script:
+        goal = plan(ctx)
+        check_reach(ctx, goal)
+        ctx.ir.start(ctx.now, ctx.orientation)
+        if not (yield from move_face(ctx, goal, patience_s=10.0)):
+            raise PhaseFailed(*ctx.waiting)
+        if (yield from look(ctx)):
+            return Done(pb.METHOD_INVERSE_KINEMATICS, "each face sees the other")
+        # Spiral search (paper IV-A): goals around the first, ring by ring.
+        for point in spiral(ctx):
+            goal = plan(ctx, point)
+            if not (yield from move_face(ctx, goal, required=False)):
+                continue
+            if (yield from look(ctx)):
+                return Done(pb.METHOD_SPIRAL_SEARCH, f"each face sees the other at spiral point "
+                            f"{point[0] * 1e3:.0f}, {point[1] * 1e3:.0f} mm")
+        raise PhaseFailed(*ctx.waiting)

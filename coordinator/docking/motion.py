@@ -1,0 +1,174 @@
+"""The docking's motion primitives: every move is IK to a face pose, then joint commands.
+
+Each primitive is a generator that yields once a control tick until the move
+is over, and returns whether it got there. A joint under load (3-D chains
+under gravity) stops short of its command, since the drive's position loop
+has no integral term; ``JointState.target_rad - angle_rad`` tells by how
+much, so moves are aimed that much further and re-aimed once by what is
+still missing (``sag_passes``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Generator
+from typing import Any
+
+import numpy as np
+
+from bus.flash import Face
+from bus.proto import polybot_pb2 as pb
+from coordinator.docking.context import DockContext
+from coordinator.docking.phase import PhaseFailed
+from coordinator.kinematics import DHChain, IKResult, solve_ik
+from physics.parts.geometry import invert, transform
+
+log = logging.getLogger("polybot.coordinator")
+
+Motion = Generator[None, None, Any]
+
+
+def move(ctx: DockContext, targets: dict[int, float], speed: float | None = None,
+         tolerance: float | None = None, patience_s: float = 2.0) -> Motion:
+    """Command ``targets``; wait until every joint is there or has stopped.
+
+    True when every joint came within ``tolerance`` (default the profile's
+    ``move_tolerance_rad``), or stopped within ``loaded_tolerance_rad`` of its
+    target (a joint under load stops short); False when one stopped further
+    off or the time ran out.
+    """
+    p = ctx.profile
+    tolerance = p.move_tolerance_rad if tolerance is None else tolerance
+    speed = speed or ctx.speed
+    start = ctx.now
+    travel = max((abs(a - ctx.angles.get(m, a)) for m, a in targets.items()), default=0.0)
+    deadline = start + travel / speed + patience_s
+    ctx.command(targets, speed)
+    still_since, last = ctx.now, dict(ctx.angles)
+    while True:
+        yield
+        live = {m: a for m, a in targets.items() if m not in ctx.dead}
+        errors = {m: abs(ctx.angles[m] - a) for m, a in live.items()}
+        ctx.wait_for(pb.REASON_JOINTS_STALLED, math.degrees(max(errors.values(), default=0)),
+                     math.degrees(tolerance))
+        # Two joint states after the command (10 Hz): the reading is not a stale one.
+        if ctx.now - start < 0.25:
+            continue
+        if all(e <= tolerance for e in errors.values()):
+            return True
+        if any(abs(ctx.angles[m] - last.get(m, math.inf)) > p.settled_rad for m in live):
+            still_since, last = ctx.now, dict(ctx.angles)
+        elif ctx.now - still_since >= p.settle_s and ctx.now - start >= travel / speed:
+            return all(e <= p.loaded_tolerance_rad for e in errors.values())
+        if ctx.now > deadline:
+            log.debug("%.2f s move timed out: errors %s", ctx.now,
+                      {m: round(math.degrees(e), 3) for m, e in errors.items()})
+            return False
+
+
+def ik(ctx: DockContext, chain: DHChain, goal: np.ndarray, theta: list[float]) -> IKResult:
+    """Joint angles of ``chain`` that put its tip face at ``goal``, from ``theta``."""
+    return solve_ik(chain, goal, theta, mode=ctx.mode)
+
+
+def move_face(ctx: DockContext, goal: np.ndarray, speed: float | None = None,
+              tolerance: float | None = None, patience_s: float = 2.0,
+              required: bool = True) -> Motion:
+    """Inverse kinematics of the moving chain to put its tip face at ``goal``, then move.
+
+    ``required``: no IK solution fails the phase (otherwise the closest pose found is used).
+    """
+    p = ctx.profile
+    tolerance = p.move_tolerance_rad if tolerance is None else tolerance
+    chain = ctx.model.mover
+    result = ik(ctx, chain, goal, ctx.theta(chain))
+    ctx.debug.on_move(goal, ctx.moving_face, result.converged,
+                      result.residual_translation, result.residual_rotation)
+    if not result.converged and required:
+        raise PhaseFailed(pb.REASON_IK_NO_SOLUTION, result.residual_translation * 1e3,
+                          p.ik_tolerance_mm)
+    targets = {m: float(t) for m, t in zip(chain.module_ids, result.theta)}
+
+    def clip(a: float) -> float:
+        return max(-p.loaded_tolerance_rad, min(p.loaded_tolerance_rad, a))
+
+    # Aim past the target by what each joint stops short of its command
+    # now (nothing when unloaded); where it ends the load may differ, so
+    # re-aim by what is still missing.
+    pad = {m: clip(ctx.lag.get(m, 0.0)) for m in targets}
+    for _ in range(p.sag_passes):
+        reached = yield from move(ctx, {m: t + pad[m] for m, t in targets.items()}, speed,
+                                  tolerance, patience_s)
+        short = {m: t - ctx.angles[m] for m, t in targets.items() if m not in ctx.dead}
+        if all(abs(e) <= tolerance for e in short.values()):
+            break
+        pad = {m: clip(pad[m] + short.get(m, 0.0)) for m in targets}
+    return reached
+
+
+def wait_latches(ctx: DockContext, state: int, faces: list[Face], timeout: float,
+                 reason: int = pb.REASON_LATCH_NOT_OPEN) -> Motion:
+    """Wait until every face's latch reports ``state``; False after ``timeout`` seconds."""
+    start = ctx.now
+    while not all(ctx.latches.get(f) == state for f in faces):
+        ctx.wait_for(reason, ctx.now - start, timeout)
+        if ctx.now - start > timeout:
+            return False
+        yield
+    return True
+
+
+def wiggle_offsets(ctx: DockContext) -> list[np.ndarray]:
+    """Orthogonal perturbations: left/right and yaw, in 3-D also up/down and pitch, then back."""
+    w, a = ctx.profile.wiggle_m, ctx.profile.wiggle_rad
+    moves = [(0, w, 0, 0, 0, 0), (0, -w, 0, 0, 0, 0), (0, 0, 0, 0, 0, a), (0, 0, 0, 0, 0, -a)]
+    if not ctx.planar:
+        moves += [(0, 0, w, 0, 0, 0), (0, 0, -w, 0, 0, 0), (0, 0, 0, 0, a, 0),
+                  (0, 0, 0, 0, -a, 0)]
+    moves.append((0, 0, 0, 0, 0, 0))
+    return [transform(m[:3], m[3:]) for m in moves]
+
+
+def wiggle(ctx: DockContext, press: np.ndarray) -> Motion:
+    """Orthogonal perturbations about the pressed pose, until latched (paper III-C, III-D)."""
+    for offset in wiggle_offsets(ctx):
+        if ctx.latched():
+            return
+        yield from move_face(ctx, press @ offset, speed=ctx.profile.small_speed_rad_s,
+                             patience_s=0.3, required=False)
+
+
+def press(ctx: DockContext, t_m: np.ndarray, gap: float, wiggling: bool = True) -> Motion:
+    """From pose ``t_m``, ``gap`` from contact: forward along the face normal past contact,
+    then (``wiggling``) wiggle while pressing until latched. Leaves the pressed pose in
+    ``ctx.pressed_at``."""
+    p = ctx.profile
+    travel = gap + p.press_m
+
+    def along() -> float:          # how far the face has gone along the press
+        return float((invert(t_m) @ ctx.poses()[0])[0, 3])
+
+    # In short straight steps: one long joint-space move would swing the
+    # face off the line between the plates.
+    steps = max(1, math.ceil(travel / p.forward_step_m))
+    free = True
+    for i in range(1, steps + 1):
+        before = along()
+        goal = t_m @ transform((travel * i / steps, 0.0, 0.0))
+        yield from move_face(ctx, goal, speed=p.small_speed_rad_s,
+                             patience_s=1.0 if i == steps else 0.3, required=False)
+        free = along() - before > 0.5 * travel / steps
+    # Still moving freely at the end: the plates are further apart than the
+    # model believes (G2 cannot see the gap). Go on until they touch.
+    extra = 0.0
+    while free and extra < p.press_search_m:
+        before = along()
+        extra += p.forward_step_m
+        goal = t_m @ transform((travel + extra, 0.0, 0.0))
+        yield from move_face(ctx, goal, speed=p.small_speed_rad_s, patience_s=0.5,
+                             required=False)
+        free = along() - before > 0.5 * p.forward_step_m
+    ctx.pressed_at = goal
+    if wiggling:
+        yield from wiggle(ctx, goal)

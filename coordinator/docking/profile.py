@@ -1,0 +1,145 @@
+"""The docking controller's choices, one profile per generation: every constant, named, with its reason.
+
+A tuning change goes here and nowhere else: the phases read ``ctx.profile``.
+A constant tuned on trials names them (tuning stream only; the evaluation
+stream is held out). Figures of the parts themselves (sizes, the IR band,
+the latch) are the datasheet's (:mod:`physics.parts.datasheet`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from coordinator.medium_range import G2_MIN_GAP
+
+
+@dataclass(frozen=True)
+class DockingProfile:
+    """Every constant of the docking controller (SI units)."""
+
+    # -- per generation (no defaults: each profile says)
+    approach_gap_m: float
+    """Where long range aims: the middle of the band where the IR sees the other plate
+    (paper III-A): G2 20-50 mm (blind below 20 mm, III-D), G3 10-50 mm (IV-B; the paper's G3
+    long range stopped about 30 mm apart)."""
+    medium_end_gap_m: float
+    """Medium range ends centred at this gap: G2 just above its blind distance (short range
+    closes the rest blind); G3 at what its calibrated kinematic model believes is contact,
+    which leaves about a millimetre (paper IV-D: ~1 mm) since the learnt gap error is good to
+    a millimetre and a tilted plate's edge leads its centre."""
+    yaw_prior_counts_per_deg: float
+    """Planar centering: weight of the kinematic model's yaw, counts per degree. Strong on G2,
+    whose part errors can balance the equations 10-15 degrees off (the IR sees yaw weakly),
+    while the joint encoders know it to about a degree."""
+    press_m: float
+    """Short range presses this far past contact: G2 only to seat, G3 to snap its latch."""
+    press_search_m: float
+    """... and further, while the face still moves freely (G2 cannot see the gap). Tuned on
+    tuning trials 28 and 75 of g2_grow_arm (medium range stopped 31 mm away, the model said
+    26)."""
+    wiggle_m: float
+    """Lateral wiggle about the pressed pose (paper III-C, III-D)."""
+
+    # -- the IR link
+    slot_us: int = 8000
+    """One face's emitter slot: four 2 ms sub-slots (modules/ir.py)."""
+    sync_period_s: float = 1.0
+    """Re-sync the slots this often: clocks 100 ppm apart drift 0.1 ms a second."""
+    status_period_s: float = 1.0
+    """A running MissionStatus at least this often."""
+    ir_seen_counts: float = 20
+    """A reading this far above ambient: the faces see each other."""
+    docked_counts: float = 200
+    """Plates at contact that see each other read at least this (G3: opposite pairs saturate)."""
+    ambient_counts: float = 60.0
+    """Assumed room ambient for saturation checks (the readings are differences)."""
+    lost_readings_s: float = 0.5
+    """No fresh IR for this long: stop moving."""
+    give_up_readings_s: float = 5.0
+    """... and this long: the phase fails."""
+
+    # -- long range
+    acquire_s: float = 1.0
+    """How long to look for the other face after a long-range move."""
+    spiral_step_m: float = 0.008
+    """Spiral search: lateral spacing of the goals' rings (the G3 band sees about +-20 mm)."""
+    spiral_rings: int = 4
+
+    # -- medium range
+    medium_max_steps: int = 120
+    centred_m: float = 0.0005
+    """Computed offset: centred within this laterally ..."""
+    centred_rad: float = math.radians(1.0)
+    """... and this in every angle."""
+    centring_gate_m: float = 0.0003
+    """Centering: the gap closes at full rate only within this laterally (as medium range's
+    own gate) ..."""
+    centring_gate_rad: float = math.radians(0.3)
+    """... and this in angle; further off, more slowly."""
+    max_close_m: float = 0.002
+    """One medium-range move closes the gap by at most this."""
+    blocked_within_m: float = 0.005
+    """Within a tilted plate's edge of contact, a step asked to close at least
+    ``blocked_min_m`` that moved less than ``blocked_fraction`` of it, ``blocked_steps``
+    times running: the plates touch."""
+    blocked_min_m: float = 0.0002
+    blocked_fraction: float = 0.3
+    blocked_steps: int = 2
+    ir_gap_band_m: tuple[float, float] = (0.011, 0.030)
+    """Where the readings measure the gap (G3; saturated closer in): the kinematic model's
+    gap error is learnt here."""
+
+    # -- moves
+    move_tolerance_rad: float = math.radians(0.25)
+    """A joint within this of its target has arrived."""
+    loaded_tolerance_rad: float = math.radians(2.0)
+    """A joint under gravity stops this short at most (the drive has no integral term)."""
+    sag_passes: int = 2
+    """Moves re-aimed once by what the joints fell short."""
+    ik_tolerance_mm: float = 0.1
+    """solve_ik's convergence, in an IK failure's figures."""
+    settled_rad: float = math.radians(0.05)
+    """No joint moved more than this ..."""
+    settle_s: float = 0.5
+    """... for this long: the joints have stopped."""
+    small_speed_rad_s: float = math.radians(10.0)
+    """Joint speed of the small moves of medium and short range."""
+
+    # -- short range and latching
+    wiggle_rad: float = math.radians(1.5)
+    forward_step_m: float = 0.003
+    """The press goes in straight steps of this: one long joint-space move would swing the
+    face off the line between the plates."""
+    sma_wait_s: float = 20.0
+    """The SMA opens in ~10 s (physics/latch.py)."""
+    latch_wait_s: float = 10.0
+    """The spring closes in ~7 s."""
+    confirm_s: float = 3.0
+    """Latch reports and IR must agree within this."""
+    short_tries: int = 3
+    relax_s: float = 1.0
+    """After latching: hold where the joints are for this long ..."""
+    relax_every_s: float = 0.1
+    """... again this often, so the joints give way to the latch."""
+    back_off_m: float = 0.030
+    """Release: how far the face backs away."""
+
+
+PROFILES: dict[str, DockingProfile] = {
+    "G2": DockingProfile(approach_gap_m=0.035, medium_end_gap_m=G2_MIN_GAP + 0.001,
+                         yaw_prior_counts_per_deg=200.0, press_m=0.004, press_search_m=0.012,
+                         wiggle_m=0.0012),
+    "G3": DockingProfile(approach_gap_m=0.030, medium_end_gap_m=0.0,
+                         yaw_prior_counts_per_deg=10.0, press_m=0.012, press_search_m=0.0,
+                         wiggle_m=0.0008),
+}
+
+
+def profile_for(generation: str) -> DockingProfile:
+    """The docking profile of a generation; ValueError naming the choices otherwise."""
+    try:
+        return PROFILES[generation]
+    except KeyError:
+        raise ValueError(f"no docking profile for generation {generation!r}; use one of: "
+                         f"{', '.join(PROFILES)}") from None

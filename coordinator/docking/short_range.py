@@ -1,0 +1,49 @@
+"""Short range (paper III-C, III-D, IV-C): forward past contact, wiggling until latched.
+
+Open-loop forward moves along the face normal past contact, in short
+steps. A G2 (SMA) latch is opened first (medium range already asked for it)
+and short range only presses with the latches open: the wiggles come after
+the latches are allowed to close (paper III-D), in the latch phase. A
+passive (G3) latch is snapped shut by the press itself, so short range
+presses and wiggles (left/right and yaw, in 3-D also up/down and pitch)
+until latched, each retry from where medium range left the face.
+"""
+
+from __future__ import annotations
+
+from bus.proto import polybot_pb2 as pb
+from coordinator.docking.context import DockContext
+from coordinator.docking.motion import move_face, press, wait_latches
+from coordinator.docking.phase import Done, Phase, PhaseFailed, Script
+
+
+class ShortRange(Phase):
+    phase = pb.SHORT_RANGE
+
+    def method(self, ctx: DockContext) -> int:
+        return pb.METHOD_WIGGLE
+
+    def run(self, ctx: DockContext) -> Script:
+        p = ctx.profile
+        faces = ctx.faces
+        # Every press starts from where medium range left the face: a press
+        # that went wrong (an edge caught, the plate turned) is not built on.
+        ctx.press_from = ctx.poses()[0], max(0.0, float(ctx.model_offset()[0]))
+        if not ctx.sheet.latch.passive:
+            for face in faces:
+                ctx.latch(face, pb.LATCH_ACTION_OPEN)
+            if not (yield from wait_latches(ctx, pb.LATCH_OPEN, faces, p.sma_wait_s)):
+                raise PhaseFailed(*ctx.waiting)
+            # Paper III-D: forward moves with the latches open; the wiggles come after the
+            # latches are allowed to close (the latch phase).
+            yield from press(ctx, *ctx.press_from, wiggling=False)
+            return Done(pb.METHOD_INVERSE_KINEMATICS,
+                        "pressed past contact with the latches open (G2 is blind here)")
+        for attempt in range(p.short_tries):
+            ctx.wait_for(pb.REASON_PINS_NOT_SEATED, attempt, p.short_tries)
+            if attempt:
+                yield from move_face(ctx, ctx.press_from[0], required=False)
+            yield from press(ctx, *ctx.press_from)
+            if ctx.latched():
+                return Done(pb.METHOD_WIGGLE, f"latched on press {attempt + 1}")
+        raise PhaseFailed(pb.REASON_PINS_NOT_SEATED, p.short_tries, p.short_tries)
