@@ -21,12 +21,13 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from deploy.paper import latch_near_edge  # noqa: E402
-from physics.latch import CaptureModel, LatchState, SmaLatch, SmaParams  # noqa: E402
+from physics.latch import LatchState, SmaLatch, SmaParams  # noqa: E402
 from physics.optics import ambient_subtracted, sample_plate  # noqa: E402
 from physics.parts.datasheet import DATASHEETS, datasheet  # noqa: E402
 from physics.parts.ir_model import facing_readings  # noqa: E402
 from physics.parts.ir_parts import ADC_MAX  # noqa: E402
 from physics.parts.mating import MatingError, aligned_offset  # noqa: E402
+from physics.pins import CaptureModel  # noqa: E402
 
 MM, DEG = 1e-3, math.pi / 180
 

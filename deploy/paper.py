@@ -217,7 +217,7 @@ EDGE_LATERAL_MM, EDGE_TILT_DEG = 2.6, 4.0     # near the capture region's 3 mm /
 def latch_near_edge(presses: int, wiggles: int = 5) -> dict[str, Any]:
     """Latched rate of G2 pins pressed near the capture edge, in three orders.
 
-    Each trial is one :class:`physics.latch.Connector` (pins and both SMA
+    Each trial is one :class:`physics.connector.Connector` (pins and both SMA
     latches) pressed at 2.6 mm and 4°: ``single`` presses once with the
     latches open, then lets them close; ``wiggle_pressing`` wiggles while
     pressing, then closes; ``wiggle_after_close`` (the paper's order, III-D)
@@ -227,7 +227,8 @@ def latch_near_edge(presses: int, wiggles: int = 5) -> dict[str, Any]:
     a single press at the edge jams with probability 0.7, each wiggle is a new
     chance), not anything the paper measured.
     """
-    from physics.latch import CaptureParams, Connector, PinState
+    from physics.connector import Connector
+    from physics.pins import CaptureParams, PinState
     from physics.parts.mating import MatingError
 
     dt = 0.02

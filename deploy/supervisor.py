@@ -27,8 +27,7 @@ from deploy.judge import Check, DockState
 from deploy.progress import Progress
 from physics.model import frame_pose
 from physics.parts.geometry import matrix_from_quat
-from physics.parts.mating import (PlatePose, face_offset, mated_pose, mating_error,
-                                  nearest_orientation)
+from physics.parts.mating import PlatePose, face_offset, mated_pose, mating_error
 from physics.plates import bolted_pairs
 from physics.scenario import Scenario
 
@@ -154,7 +153,7 @@ class Supervisor:
 
         moving, target = pose(poses[moving_face]), pose(poses[target_face])
         e = mating_error(target, moving)
-        k = nearest_orientation(moving.transform(), target.transform())
+        k = e.orientation
         off = face_offset(moving.transform(), mated_pose(target.transform(), k))
         roll, pitch, yaw = (abs(math.degrees(v)) for v in off[3:])
         return {"translation_mm": round(float(math.hypot(e.gap_m, e.lateral_m)) * 1000, 3),

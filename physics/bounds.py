@@ -2,7 +2,7 @@
 connector's seated play, in one place.
 
 The judge (``deploy/judge.py``) and the emulated connector
-(``physics/latch.py``) read them from here. Robot code has its own goals and
+(``physics/pins.py``) read them from here. Robot code has its own goals and
 never imports this (it is the world's and the operator's view).
 """
 

@@ -1,7 +1,7 @@
 """Every plate's latch, every candidate plate pair's pins, and the welds that hold them.
 
 Candidate plates are the free ends of the chains (a chain's first and last
-plate); every pair of them has a pin set (:class:`physics.latch.Connector`)
+plate); every pair of them has a pin set (:class:`physics.connector.Connector`)
 and an inactive weld declared in the model. Each control tick the bank
 steps, for each pair close enough for the pins to meet, the pins and both
 plates' latches with the pair's mating error and contact force; it switches
@@ -21,11 +21,12 @@ import mujoco
 import numpy as np
 
 from bus.proto import polybot_pb2 as pb
-from physics.latch import (CaptureModel, Connector, ConnectorStatus, PinState, SmaLatch,
-                           make_latch)
+from physics.connector import Connector, ConnectorStatus
+from physics.latch import SmaLatch, make_latch
 from physics.model import ModelIndex, mount_weld_name
 from physics.parts.ir_model import intensity_matrix
 from physics.parts.mating import PlatePose, mated_rotation, mating_error
+from physics.pins import CaptureModel, PinState
 from physics.plates import Plate, bolted_pairs, candidate_pairs, plate_body, plate_site
 from physics.scenario import Scenario
 from physics.weld import WeldManager, body_geoms, normal_force_between, weld_name

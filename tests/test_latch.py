@@ -1,4 +1,5 @@
-"""Connector and latch mechanics (physics/latch.py) and plate welds (physics/weld.py)."""
+"""Pins, latches and the plate pair (physics/pins.py, latch.py, connector.py) and plate welds
+(physics/weld.py)."""
 
 from __future__ import annotations
 
@@ -8,9 +9,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from physics.latch import (CaptureModel, Connector, LatchState, PassiveLatch, PinSet, PinState,
-                           SmaLatch, SmaParams, make_latch)
+from physics.connector import Connector
+from physics.latch import LatchState, PassiveLatch, SmaLatch, SmaParams, make_latch
 from physics.parts import geometry
+from physics.pins import CaptureModel, PinSet, PinState
 from physics.parts.mating import (MatingError, PlatePose, mated_rotation, mating_error,
                                   seated_pose)
 from physics.weld import (SitePose, WeldManager, WeldSpec, add_welds_to_xml, normal_force_between_bodies,
