@@ -64,6 +64,7 @@ class ReadingAssembler:
         self.emitters, self.detectors = relabel(generation, orientation - 2)
         self.sets: dict[tuple[Face, int], SetStamp] = {}
         self.n_detectors = datasheet(generation).ir.optics.layout.n_detectors
+        self.paired = datasheet(generation).ir.paired_slots
 
     def add(self, msg: pb.IrSampleSet, received_s: float) -> None:
         """File a set received at ``received_s`` (the caller's clock, like every ``since_s``)."""
@@ -110,10 +111,10 @@ class ReadingAssembler:
     def estimate_readings(self, since_s: float) -> np.ndarray | None:
         """The 16 readings of :func:`coordinator.medium_range.estimate_offset` (G3: plate 1 emits).
 
-        G2 readings need both plates' slots (the order ``j, i, X`` of
-        :func:`physics.optics.reading_labels`); G3 uses the target's slot.
+        Paired-slot (G2) readings need both plates' slots (the order ``j, i, X`` of
+        :func:`physics.parts.ir_model.reading_labels`); G3 uses the target's slot.
         """
-        if self.generation == "G3":
+        if not self.paired:
             t = self._target_emits(since_s)
             return None if t is None else t.reshape(-1)
         return self.centering_readings(since_s)
@@ -123,7 +124,7 @@ class ReadingAssembler:
         t, m = self._target_emits(since_s), self._moving_emits(since_s)
         if t is None or m is None:
             return None
-        if self.generation == "G3":
+        if not self.paired:
             return np.concatenate([t.reshape(-1), m.reshape(-1)])
         # G2 X_ij, index 8 (j - 1) + 4 (i - 1) + X: receiver i of plate j, emitter X of the other.
         plate1 = m.T.reshape(-1)      # the target's receivers, the moving face's emitters

@@ -103,7 +103,8 @@ def usable(rows: np.ndarray) -> np.ndarray:
 
 
 def computed_offset(gen: str, seeds: range) -> dict:
-    gaps = (28.0, 34.0, 40.0) if gen == "G2" else (15.0, 25.0, 35.0)
+    # Where long range leaves the plates, in the band the IR sees (G2 blind below 20 mm).
+    gaps = (28.0, 34.0, 40.0) if datasheet(gen).ir.blind_gap_m else (15.0, 25.0, 35.0)
     r = offset_trials(gen, gaps, seeds)
     return {"trials": len(r), "usable": round(float(usable(r).mean()), 3),
             "converged": round(float(r[:, 0].mean()), 3),
