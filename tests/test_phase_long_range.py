@@ -1,0 +1,118 @@
+"""Long range's decisions on the fake bus: the IK goal, the joints' arrival, the failures, the spiral."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bus.catalogue import JOINT_COMMAND, SLOT_ASSIGN
+from bus.proto import polybot_pb2 as pb
+from coordinator.docking.long_range import LongRange
+from coordinator.docking.phase import Done, Failed
+from physics.parts.geometry import invert, transform
+from physics.parts.mating import mated_pose, nearest_orientation
+from tests.docking_fakes import Rig, rigs, run_phase, shifted  # noqa: F401 (rigs: a fixture)
+
+
+def planned_goal(rig: Rig, lateral: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    """Where long range should aim, from the robot's own (declared) model."""
+    t_m, t_t = rig.ctx.poses()
+    k = nearest_orientation(t_m, t_t)
+    return mated_pose(t_t @ transform((0.0, *lateral)), k, rig.ctx.gap)
+
+
+def commanded_face(rig: Rig) -> np.ndarray:
+    """The moving face where the last joint commands put it (the robot's model)."""
+    angles = dict(rig.ctx.angles)
+    for cmd in rig.bus.sent(JOINT_COMMAND):
+        angles[cmd.target_module] = cmd.angle_rad
+    return rig.ctx.model.poses(angles)[0]
+
+
+def test_moves_to_the_ik_goal_and_is_done_when_the_joints_arrive(rigs) -> None:
+    rig = rigs("g2_grow_arm")
+    goal = planned_goal(rig)
+    result = run_phase(rig, LongRange())
+
+    assert result == Done(pb.METHOD_INVERSE_KINEMATICS, "each face sees the other")
+    # The faces got their emitter slots before anything moved.
+    slots = rig.bus.sent(SLOT_ASSIGN)
+    assert {(s.target_module, s.face, s.slot) for s in slots} == {(6, 1, 0), (7, 1, 1)}
+    first_move = rig.bus.sent(JOINT_COMMAND)[0].header.stamp_ns
+    assert all(s.header.stamp_ns <= first_move for s in slots)
+    # One IK goal, the mated pose at the approach gap; the joints were sent there.
+    (asked,) = rig.bus.ik_goals()
+    np.testing.assert_allclose(asked, goal, atol=1e-6)
+    np.testing.assert_allclose(commanded_face(rig)[:3, 3], goal[:3, 3], atol=2e-4)
+    assert rig.modules.offset()[0] == pytest.approx(rig.ctx.profile.approach_gap_m, abs=5e-4)
+
+
+def test_a_joint_that_stops_short_fails_the_phase_with_its_figure(rigs) -> None:
+    rig = rigs("g2_grow_arm", stuck={3})
+    start = rig.modules.angles[3]
+    result = run_phase(rig, LongRange())
+
+    assert isinstance(result, Failed) and result.reason == pb.REASON_JOINTS_STALLED
+    aimed = [c.angle_rad for c in rig.bus.sent(JOINT_COMMAND) if c.target_module == 3][-1]
+    assert result.value == pytest.approx(math.degrees(abs(aimed - start)), abs=0.05)
+    assert result.value > 2.0                       # beyond a loaded joint's sag
+    assert result.limit == pytest.approx(math.degrees(rig.ctx.profile.move_tolerance_rad))
+
+
+def test_a_target_out_of_reach_fails_before_anything_moves(rigs) -> None:
+    rig = rigs("g2_grow_arm", declared=shifted("single", (0.3, 0.3, 0.0)))
+    goal = planned_goal(rig)
+    chain = rig.ctx.model.mover
+    result = run_phase(rig, LongRange())
+
+    assert result == Failed(pb.REASON_OUT_OF_REACH,
+                            float(np.linalg.norm(goal[:3, 3] - chain.first_hinge)) * 1e3,
+                            chain.reach * 1e3)
+    assert result.value > result.limit
+    assert rig.bus.sent(JOINT_COMMAND) == [] and rig.bus.sent(SLOT_ASSIGN) == []
+
+
+def lateral_of(rig: Rig, goal: np.ndarray) -> np.ndarray:
+    """(y, z) of an IK goal off the plain one, in the target face's frame."""
+    _, t_t = rig.ctx.poses()
+    return (invert(t_t) @ goal)[1:3, 3] - (invert(t_t) @ planned_goal(rig))[1:3, 3]
+
+
+def test_the_spiral_searches_ring_by_ring_when_the_ir_sees_nothing(rigs) -> None:
+    rig = rigs("g2_grow_arm", sees=lambda offset: False)
+    result = run_phase(rig, LongRange())
+
+    assert isinstance(result, Failed) and result.reason == pb.REASON_IR_NOT_SEEN
+    assert (result.value, result.limit) == (0.0, rig.ctx.profile.ir_seen_counts)
+    p = rig.ctx.profile
+    rings = [r * p.spiral_step_m for r in range(1, p.spiral_rings + 1)]
+    # Planar: in the plane only, each ring on both sides.
+    expected = [(0.0, 0.0)] + [(s * r, 0.0) for r in rings for s in (1, -1)]
+    asked = [lateral_of(rig, g) for g in rig.bus.ik_goals()]
+    np.testing.assert_allclose(asked, expected, atol=2e-4)
+
+
+def test_the_spiral_finds_a_target_off_its_declared_pose(rigs) -> None:
+    step = 0.008
+    y_axis = rigs("g2_grow_arm").ctx.poses()[1][:3, 1]
+    rig = rigs("g2_grow_arm", world=shifted("single", 2 * step * y_axis),
+               sees=lambda offset: math.hypot(offset[1], offset[2]) < 0.004)
+    result = run_phase(rig, LongRange())
+
+    assert isinstance(result, Done) and result.method == pb.METHOD_SPIRAL_SEARCH
+    assert "16, 0 mm" in result.why
+    assert len(rig.bus.ik_goals()) == 4            # the plain goal, +-8 mm, then +16 mm
+    assert math.hypot(*rig.modules.offset()[1:3]) < 1e-3
+
+
+def test_the_3d_spiral_goes_round_the_ring(rigs) -> None:
+    z_axis = rigs("g3_dock_3d").ctx.poses()[1][:3, 2]
+    rig = rigs("g3_dock_3d", world=shifted("wall", 0.008 * z_axis),
+               sees=lambda offset: math.hypot(offset[1], offset[2]) < 0.004)
+    result = run_phase(rig, LongRange())
+
+    assert isinstance(result, Done) and result.method == pb.METHOD_SPIRAL_SEARCH
+    asked = [lateral_of(rig, g) for g in rig.bus.ik_goals()]
+    np.testing.assert_allclose(asked, [(0, 0), (0.008, 0), (0, 0.008)], atol=5e-4)
