@@ -145,8 +145,11 @@ class FakeModules:
 
     ``world`` is the robot as the fake modules have it: the flashed configuration,
     or one whose frames differ from it (the target where the robot does not believe it).
+    Each joint moves at its command's speed, one joint independently of the others
+    (a face swings off the line between two goals, as on the real modules).
     ``seated(offset)`` says, from the plates' true optics offset (target frame), when
-    a latch holds the pins; ``sees(offset)`` when the IR gets through.
+    the pins are home once the face rests there (a closed or passive latch then
+    latches); ``sees(offset)`` when the IR gets through; ``ir`` whether sets come at all.
     """
 
     bus: FakeBus
@@ -195,6 +198,11 @@ class FakeModules:
         self.angles.update(zip(chain.module_ids, (float(t) for t in result.theta)))
         self.targets = dict(self.angles)
 
+    def at_rest(self) -> bool:
+        """Every joint where it was sent (or stuck): the face no longer moves."""
+        return all(m in self.stuck or abs(self.angles[m] - t) < 1e-12
+                   for m, t in self.targets.items())
+
     # ---------------------------------------------------------------- a tick
     def step(self, now: float) -> None:
         """Act on the commands the coordinator sent before now, move, and report."""
@@ -237,10 +245,10 @@ class FakeModules:
             if now >= due:
                 del self._latch_due[face]
                 self._report(face, state)
-        # A closed (or passive) latch holds the pins once they are home.
+        # A closed (or passive) latch holds the pins once they rest home.
         closed = {pb.LATCH_CLOSED_EMPTY, pb.LATCH_CLOSING} if not self.passive else {
             pb.LATCH_CLOSED_EMPTY}
-        if self.seated(self.offset()):
+        if self.at_rest() and self.seated(self.offset()):
             for face in (self.moving, self.target):
                 if self.latches.get(face) in closed and face not in self._latch_due:
                     self._report(face, pb.LATCH_LATCHED)

@@ -1,0 +1,132 @@
+"""Short range's decisions on the fake bus: G2 opens and presses blind, G3 presses and wiggles."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bus.catalogue import JOINT_COMMAND, LATCH_COMMAND, LATCH_REPORT
+from bus.proto import polybot_pb2 as pb
+from coordinator.docking.phase import Done, Failed
+from coordinator.docking.short_range import ShortRange
+from physics.parts.geometry import invert, transform
+from tests.docking_fakes import Rig, rigs, run_phase  # noqa: F401 (rigs: a fixture)
+
+
+def at_medium_end(rigs, scenario: str, **options: object) -> Rig:
+    """A rig whose faces are centred at the profile's medium-range end gap (G3: 1 mm)."""
+    rig = rigs(scenario, **options)
+    rig.modules.place(max(rig.ctx.profile.medium_end_gap_m, 0.001))
+    for _ in range(rig.config.state_every_ticks):
+        rig.tick()
+    rig.resume()
+    return rig
+
+
+def relative(rig: Rig, base: np.ndarray) -> list[np.ndarray]:
+    """Every IK goal in the frame of ``base``."""
+    return [invert(base) @ g for g in rig.bus.ik_goals()]
+
+
+def lateral_shift(offset: np.ndarray) -> bool:
+    """Pins home only once pressed and moved sideways (a pin caught on its hole's edge)."""
+    return bool(offset[0] <= -0.002 and math.hypot(offset[1], offset[2]) >= 0.0004)
+
+
+def test_g2_opens_its_latches_waits_for_them_and_presses_without_wiggling(rigs) -> None:
+    rig = at_medium_end(rigs, "g2_grow_arm", latch_open_s=2.0)
+    result = run_phase(rig, ShortRange())
+
+    assert isinstance(result, Done) and result.method == pb.METHOD_INVERSE_KINEMATICS
+    opens = [(c.target_module, c.face) for c in rig.bus.sent(LATCH_COMMAND)
+             if c.action == pb.LATCH_ACTION_OPEN]
+    assert opens == [(6, 1), (7, 1)]
+    opened = max(r.header.stamp_ns for r in rig.bus.sent(LATCH_REPORT)
+                 if r.state == pb.LATCH_OPEN)
+    assert opened >= 2e9
+    assert all(c.header.stamp_ns > opened for c in rig.bus.sent(JOINT_COMMAND))
+    # Every goal lies on the face normal from where medium range left the face, going in.
+    goals = relative(rig, rig.ctx.press_from[0])
+    assert len(goals) >= 2
+    for g in goals:
+        np.testing.assert_allclose(g[1:3, 3], 0.0, atol=1e-9)
+        np.testing.assert_allclose(g[:3, :3], np.eye(3), atol=1e-9)
+    depths = [g[0, 3] for g in goals]
+    assert depths == sorted(depths)
+    p = rig.ctx.profile
+    assert depths[-1] >= rig.ctx.press_from[1] + p.press_m - 1e-9
+    assert rig.bus.sent(LATCH_COMMAND)[-1].action == pb.LATCH_ACTION_OPEN   # never closed here
+
+
+def test_g2_fails_when_its_latches_do_not_open(rigs) -> None:
+    rig = at_medium_end(rigs, "g2_grow_arm", opens=False, profile={"sma_wait_s": 2.0})
+    result = run_phase(rig, ShortRange())
+
+    assert isinstance(result, Failed) and result.reason == pb.REASON_LATCH_NOT_OPEN
+    assert result.value > 2.0 and result.limit == 2.0
+    assert rig.bus.sent(JOINT_COMMAND) == []
+
+
+def test_g3_presses_then_wiggles_until_its_passive_latch_snaps(rigs) -> None:
+    rig = at_medium_end(rigs, "g3_dock_7_1", seated=lateral_shift)
+    result = run_phase(rig, ShortRange())
+
+    assert result == Done(pb.METHOD_WIGGLE, "latched on press 1")
+    assert rig.bus.sent(LATCH_COMMAND) == []                   # passive: nothing to command
+    # The last goal is the first wiggle: sideways about the pressed pose.
+    last = invert(rig.ctx.pressed_at) @ rig.bus.ik_goals()[-1]
+    np.testing.assert_allclose(last, transform((0.0, rig.ctx.profile.wiggle_m, 0.0)),
+                               atol=1e-9)
+
+
+def wiggles(p, planar: bool) -> list[np.ndarray]:
+    """The wiggle the paper asks for: sideways and yaw, in 3-D also up/down and pitch, back."""
+    w, a = p.wiggle_m, p.wiggle_rad
+    moves = [((0, w, 0), (0, 0, 0)), ((0, -w, 0), (0, 0, 0)), ((0, 0, 0), (0, 0, a)),
+             ((0, 0, 0), (0, 0, -a))]
+    if not planar:
+        moves += [((0, 0, w), (0, 0, 0)), ((0, 0, -w), (0, 0, 0)), ((0, 0, 0), (0, a, 0)),
+                  ((0, 0, 0), (0, -a, 0))]
+    return [transform(*m) for m in moves] + [np.eye(4)]
+
+
+def test_g3_retries_from_where_medium_range_left_it_then_fails_pins_not_seated(rigs) -> None:
+    rig = at_medium_end(rigs, "g3_dock_7_1", seated=lambda offset: False)
+    result = run_phase(rig, ShortRange())
+
+    p = rig.ctx.profile
+    assert result == Failed(pb.REASON_PINS_NOT_SEATED, p.short_tries, p.short_tries)
+    goals = rig.bus.ik_goals()
+    back = [i for i, g in enumerate(goals) if np.allclose(g, rig.ctx.press_from[0], atol=1e-9)]
+    assert len(back) == p.short_tries - 1               # each retry starts over from there
+    expected = wiggles(p, planar=True)
+    for start in [0] + back:
+        end = next((i for i in back if i > start), len(goals))
+        tail = [invert(rig.ctx.pressed_at) @ g for g in goals[end - len(expected):end]]
+        np.testing.assert_allclose(tail, expected, atol=1e-9)
+
+
+def test_g3_in_3d_wiggles_up_down_and_in_pitch_too(rigs) -> None:
+    rig = at_medium_end(rigs, "g3_dock_3d", seated=lambda offset: False,
+                        profile={"short_tries": 1})
+    result = run_phase(rig, ShortRange())
+
+    assert result == Failed(pb.REASON_PINS_NOT_SEATED, 1, 1)
+    expected = wiggles(rig.ctx.profile, planar=False)
+    tail = relative(rig, rig.ctx.pressed_at)[-len(expected):]
+    np.testing.assert_allclose(tail, expected, atol=1e-9)
+    assert len(rig.bus.ik_goals()) == math.ceil(
+        (rig.ctx.press_from[1] + rig.ctx.profile.press_m) / rig.ctx.profile.forward_step_m
+    ) + len(expected)
+
+
+@pytest.mark.parametrize("scenario", ["g2_grow_arm", "g3_dock_7_1"])
+def test_every_press_starts_from_where_medium_range_left_the_face(rigs, scenario: str) -> None:
+    rig = at_medium_end(rigs, scenario)
+    t_m = rig.ctx.poses()[0]
+    run_phase(rig, ShortRange())
+    np.testing.assert_allclose(rig.ctx.press_from[0], t_m, atol=1e-12)
+    assert rig.ctx.press_from[1] == pytest.approx(max(rig.ctx.profile.medium_end_gap_m, 0.001),
+                                                  abs=2e-4)
