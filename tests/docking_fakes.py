@@ -30,13 +30,13 @@ import numpy as np
 import pytest
 from google.protobuf.message import Message
 
-from bus.catalogue import (IR_SAMPLES, JOINT_COMMAND, JOINT_STATE,
-                           LATCH_COMMAND, LATCH_REPORT, SLOT_ASSIGN, Topic, decode, topic_of_key)
+from bus.catalogue import (IR_SAMPLES, JOINT_COMMAND, JOINT_STATE, LATCH_COMMAND, LATCH_REPORT,
+                           SLOT_ASSIGN, Topic, decode, topic_of_key)
 from bus.flash import Face, FirmwareConfig
 from bus.node import Node
 from bus.port import RobotBusPort
 from bus.proto import polybot_pb2 as pb
-from bus.transport import open_transport
+from bus.transport import Transport, open_transport
 from coordinator.debug import DebugChannel
 from coordinator.docking import Dock
 from coordinator.docking.context import DockContext
@@ -82,7 +82,7 @@ class FakeBus:
     def __init__(self, robot: str, coordinator: int, clock: FakeClock) -> None:
         self.robot, self.clock = robot, clock
         self._channel = f"docking-fake-{next(_channels)}"
-        self._transports = []
+        self._transports: list[Transport] = []
         self.node = Node(self._open(), robot, coordinator, name="coordinator")
         self.port = RobotBusPort(self.node, lockstep=True)
         self.frames: list[tuple[Topic, Message]] = []
@@ -90,7 +90,7 @@ class FakeBus:
         self._modules: dict[int, Node] = {}
         self._open().subscribe(f"polybot/{robot}/bus/**", self._record)
 
-    def _open(self):
+    def _open(self) -> Transport:
         transport = open_transport("local", channel=self._channel)
         self._transports.append(transport)
         return transport
@@ -136,7 +136,6 @@ class FakeBus:
     def close(self) -> None:
         for transport in self._transports:
             transport.close()
-
 
 
 @dataclass
@@ -189,7 +188,7 @@ class FakeModules:
 
     def place(self, gap: float, lateral: tuple[float, float] = (0.0, 0.0)) -> None:
         """Put the moving face mated on the target, ``gap`` apart (the joints are there)."""
-        t_m, t_t = self.model.poses(self.angles)
+        t_m, t_t = self.poses()
         goal = mated_pose(t_t @ transform((0.0, *lateral)), nearest_orientation(t_m, t_t), gap)
         chain = self.model.mover
         result = solve_ik(chain, goal, [self.angles[m] for m in chain.module_ids],
@@ -262,7 +261,7 @@ class FakeModules:
         """Each slotted docking face's sample set of the other face's slot (nominal plates)."""
         if not self.ir or self.moving not in self.slots or self.target not in self.slots:
             return
-        t_m, t_t = self.model.poses(self.angles)
+        t_m, t_t = self.poses()
         offset = offset_of(invert(t_t) @ t_m)
         visible = self.sees(offset)
         # No contact forces here: a face pressed past contact reads as at contact.
@@ -344,7 +343,7 @@ def setup(scenario: str, *, world: Callable[[FirmwareConfig], FirmwareConfig] | 
     ``declared`` changes the flash image itself (the robot and the fake modules alike);
     ``world`` turns it into the fake modules' robot alone (e.g. a target frame off its
     declared pose); ``profile`` overrides docking-profile constants (shorter waits for
-    speed); ``script``: the whole :class:`~coordinator.docking.Dock` (its ``ctx`` is
+    speed; the context and its IR link read the one profile); ``script``: the whole :class:`~coordinator.docking.Dock` (its ``ctx`` is
     the rig's); ``modules`` are :class:`FakeModules` options.
     """
     sc, config = flashed(scenario, **(task or {}))
@@ -409,11 +408,6 @@ def shifted(chain: str, by: np.ndarray | tuple[float, float, float]
     return apply
 
 
-def command_frames(bus: FakeBus) -> list[tuple[float, Topic, Message]]:
-    """The coordinator's commands (joint and latch) with their bus time (s)."""
-    return [(msg.header.stamp_ns / 1e9, t, msg) for t, msg in bus.frames
-            if t is JOINT_COMMAND or t is LATCH_COMMAND]
 
-
-__all__ = ["FakeBus", "FakeClock", "FakeModules", "Rig", "command_frames", "flashed",
+__all__ = ["FakeBus", "FakeClock", "FakeModules", "Rig", "flashed",
            "pressed", "rigs", "run_phase", "setup", "shifted"]
