@@ -63,6 +63,25 @@ def test_centering_follows_the_ir_not_the_model_and_ends_at_the_end_gap(
         assert last[m] == pytest.approx(rig.ctx.angles[m], abs=1e-6)
 
 
+@pytest.mark.parametrize("scenario", ["g3_dock_7_1", "g3_dock_3d"])
+def test_auto_hands_over_from_computed_offset_to_centering_on_clean_readings(
+        rigs, scenario: str) -> None:
+    # Noise-free readings: the computed offset's approach must end inside centering's
+    # side of the handover, or the two methods wait for each other at the band's edge.
+    rig = rigs(scenario, task={"medium_method": "auto"})
+    rig.modules.place(rig.ctx.profile.approach_gap_m, (0.0, 0.0))
+    rig.warm_up()
+    for _ in range(rig.config.state_every_ticks):
+        rig.tick()
+    rig.resume()
+    result = run_phase(rig, MediumRange())
+
+    assert result == Done(pb.METHOD_CENTERING, "centred at the end gap")
+    methods = [d.method for d in rig.bus.debug if d.event == pb.DEBUG_MEDIUM_STEP]
+    assert methods[0] == pb.METHOD_COMPUTED_OFFSET and methods[-1] == pb.METHOD_CENTERING
+    assert rig.modules.offset()[0] == pytest.approx(rig.ctx.profile.medium_end_gap_m, abs=6e-4)
+
+
 def test_g2_opens_its_sma_latches_as_medium_range_starts(rigs) -> None:
     rig = off_target(rigs, "g2_grow_arm", "single", 1, profile={"medium_max_steps": 1})
     run_phase(rig, MediumRange())

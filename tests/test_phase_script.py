@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from bus.catalogue import JOINT_COMMAND, MISSION, PHASE
+from bus.catalogue import JOINT_COMMAND, LATCH_REPORT, MISSION, PHASE
 from bus.proto import polybot_pb2 as pb
 from tests.docking_fakes import Rig, setup, shifted
 
@@ -47,6 +47,24 @@ def test_the_task_runs_only_the_phases_it_names() -> None:
     try:
         assert rig.run() == pb.MISSION_SUCCEEDED
         assert reports(rig) == started_and_ended([pb.LONG_RANGE, pb.MEDIUM_RANGE])
+    finally:
+        rig.close()
+
+
+def test_a_passive_latch_that_snaps_in_medium_range_still_has_short_range_reported() -> None:
+    # The pins home as soon as the faces touch: the latch snaps before short range.
+    rig = script("g3_dock_7_1", task={"phases": ("long_range", "medium_range", "short_range",
+                                                "latch"), "medium_method": "centering"},
+                 seated=lambda offset: offset[0] < 0.0015)
+    try:
+        assert rig.run() == pb.MISSION_SUCCEEDED
+        assert reports(rig) == started_and_ended([pb.LONG_RANGE, pb.MEDIUM_RANGE,
+                                                  pb.SHORT_RANGE, pb.LATCH])
+        latched_at = next(i for i, f in enumerate(rig.bus.frames)
+                          if f[0] is LATCH_REPORT and f[1].state == pb.LATCH_LATCHED)
+        short_started = next(i for i, f in enumerate(rig.bus.frames)
+                             if f[0] is PHASE and f[1].phase == pb.SHORT_RANGE)
+        assert latched_at < short_started
     finally:
         rig.close()
 

@@ -92,6 +92,12 @@ def wiggles(p, planar: bool) -> list[np.ndarray]:
     return [transform(*m) for m in moves] + [np.eye(4)]
 
 
+def press_steps(rig, gap: float) -> int:
+    """The straight steps of a press from ``gap`` before contact (G3 does not search on)."""
+    p = rig.ctx.profile
+    return math.ceil((gap + p.press_m) / p.forward_step_m)
+
+
 def test_g3_retries_from_where_medium_range_left_it_then_fails_pins_not_seated(rigs) -> None:
     rig = at_medium_end(rigs, "g3_dock_7_1", seated=lambda offset: False)
     result = run_phase(rig, ShortRange())
@@ -102,10 +108,19 @@ def test_g3_retries_from_where_medium_range_left_it_then_fails_pins_not_seated(r
     back = [i for i, g in enumerate(goals) if np.allclose(g, rig.ctx.press_from[0], atol=1e-9)]
     assert len(back) == p.short_tries - 1               # each retry starts over from there
     expected = wiggles(p, planar=True)
-    for start in [0] + back:
+    n_press, n_settled = press_steps(rig, rig.ctx.press_from[1]), press_steps(rig, 0.0)
+    for start in [-1] + back:
         end = next((i for i in back if i > start), len(goals))
-        tail = [invert(rig.ctx.pressed_at) @ g for g in goals[end - len(expected):end]]
-        np.testing.assert_allclose(tail, expected, atol=1e-9)
+        try_goals = goals[start + 1:end]
+        # A try: the press, the wiggle about the pressed pose, then (having given way
+        # to the bores) a straight press on from where the plate settled.
+        assert len(try_goals) == n_press + len(expected) + n_settled
+        pressed = try_goals[n_press - 1]
+        wiggled = [invert(pressed) @ g for g in try_goals[n_press:n_press + len(expected)]]
+        np.testing.assert_allclose(wiggled, expected, atol=1e-9)
+        on = try_goals[-n_settled:]
+        np.testing.assert_allclose(invert(on[0]) @ on[1],
+                                   transform((p.forward_step_m, 0.0, 0.0)), atol=1e-9)
 
 
 def test_g3_in_3d_wiggles_up_down_and_in_pitch_too(rigs) -> None:
@@ -115,11 +130,11 @@ def test_g3_in_3d_wiggles_up_down_and_in_pitch_too(rigs) -> None:
 
     assert result == Failed(pb.REASON_PINS_NOT_SEATED, 1, 1)
     expected = wiggles(rig.ctx.profile, planar=False)
-    tail = relative(rig, rig.ctx.pressed_at)[-len(expected):]
-    np.testing.assert_allclose(tail, expected, atol=1e-9)
-    assert len(rig.bus.ik_goals()) == math.ceil(
-        (rig.ctx.press_from[1] + rig.ctx.profile.press_m) / rig.ctx.profile.forward_step_m
-    ) + len(expected)
+    n_press = press_steps(rig, rig.ctx.press_from[1])
+    goals = rig.bus.ik_goals()
+    wiggled = [invert(goals[n_press - 1]) @ g for g in goals[n_press:n_press + len(expected)]]
+    np.testing.assert_allclose(wiggled, expected, atol=1e-9)
+    assert len(goals) == n_press + len(expected) + press_steps(rig, 0.0)
 
 
 @pytest.mark.parametrize("scenario", ["g2_grow_arm", "g3_dock_7_1"])

@@ -123,7 +123,9 @@ class CenteringPolicy:
         d[3:] = [wrap_angle(float(v)) for v in d[3:]]
         if translation_only:
             d[3:] = 0.0
-            goal[0] = max(end_gap, self.profile.ir_gap_band_m[0])
+            # Aim just inside where choose_method hands over to centering (below the
+            # computed offset's band): aiming at the band's edge, noise-free readings never cross it.
+            goal[0] = max(end_gap, mr.G3_BAND[0] - self.profile.max_close_m / 2)
             d[0] = goal[0] - p[0]
         d = self.mask(d)
         lateral = math.hypot(p[1], p[2])

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from bus.proto import polybot_pb2 as pb
 from coordinator.docking.context import DockContext
-from coordinator.docking.motion import move_face, press, wait_latches, wiggle
+from coordinator.docking.motion import give_way, move_face, press, wait_latches, wiggle
 from coordinator.docking.phase import Done, Phase, PhaseFailed, Script
 
 
@@ -74,12 +74,6 @@ class Latch(Phase):
         # where the joints are, again and again) so that the joints settle
         # where the closed chain puts them rather than fight it. The robot has
         # one more connection.
-        start = next_hold = ctx.now
-        while ctx.now - start < p.relax_s:
-            if ctx.now >= next_hold:
-                ctx.hold(ctx.model.mover.module_ids)
-                next_hold += p.relax_every_s
-            yield
-        ctx.hold(ctx.model.mover.module_ids)
+        yield from give_way(ctx, p.relax_s)
         ctx.change_topology(ctx.moving_face, ctx.target_face, joined=True)
         return Done(pb.METHOD_LATCHING, "latched, confirmed by the latch sensors and the IR")

@@ -65,6 +65,8 @@ class MediumRange(Phase):
     def run(self, ctx: DockContext) -> Script:
         p = ctx.profile
         method_name = ctx.task.medium_method
+        if ctx.latched():
+            return Done(pb.METHOD_LATCHING, "already latched: nothing to centre")
         if not ctx.sheet.ir.guides(ctx.orientation):
             raise PhaseFailed(pb.REASON_ORIENTATION_UNGUIDED, ctx.orientation * 90)
         ctx.ir.renew(ctx.orientation)

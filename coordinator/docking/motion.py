@@ -119,6 +119,24 @@ def wait_latches(ctx: DockContext, state: int, faces: list[Face], timeout: float
     return True
 
 
+def give_way(ctx: DockContext, seconds: float) -> Motion:
+    """Hold the moving chain where its joints are, again and again, for ``seconds``.
+
+    A position loop holds its setpoint against any push; re-holding where the
+    joints now are lets them yield to what pushes the plate (a latch, the pins'
+    bores) instead of fighting it.
+    """
+    p = ctx.profile
+    modules = ctx.model.mover.module_ids
+    start = next_hold = ctx.now
+    while ctx.now - start < seconds:
+        if ctx.now >= next_hold:
+            ctx.hold(modules)
+            next_hold += p.relax_every_s
+        yield
+    ctx.hold(modules)
+
+
 def wiggle_offsets(ctx: DockContext) -> list[np.ndarray]:
     """Orthogonal perturbations: left/right and yaw, in 3-D also up/down and pitch, then back."""
     w, a = ctx.profile.wiggle_m, ctx.profile.wiggle_rad

@@ -118,6 +118,8 @@ class DockingProfile:
     confirm_s: float = 3.0
     """Latch reports and IR must agree within this."""
     short_tries: int = 3
+    seat_relax_s: float = 2.0
+    """Short range, pressed in but not latched: give way this long to the pins' bores."""
     relax_s: float = 1.0
     """After latching: hold where the joints are for this long ..."""
     relax_every_s: float = 0.1
@@ -131,7 +133,7 @@ PROFILES: dict[str, DockingProfile] = {
                          yaw_prior_counts_per_deg=200.0, press_m=0.004, press_search_m=0.012,
                          wiggle_m=0.0012),
     "G3": DockingProfile(approach_gap_m=0.030, medium_end_gap_m=0.0,
-                         yaw_prior_counts_per_deg=10.0, press_m=0.012, press_search_m=0.0,
+                         yaw_prior_counts_per_deg=10.0, press_m=0.006, press_search_m=0.0,
                          wiggle_m=0.0008),
 }
 

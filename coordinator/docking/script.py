@@ -127,10 +127,11 @@ class Dock:
             t_m, t_t = ctx.poses()
             ctx.orientation = nearest_orientation(t_m, t_t)
             ctx.ir.start(ctx.now, ctx.orientation)
-        if ctx.task.wants("medium_range") and (resume or 0) <= pb.MEDIUM_RANGE \
-                and not ctx.latched():
+        # A phase whose goal is already reached (a passive latch that snapped
+        # early) still runs, and ends at once, so that every phase is reported.
+        if ctx.task.wants("medium_range") and (resume or 0) <= pb.MEDIUM_RANGE:
             yield from self._drive(MediumRange())
-        if ctx.task.wants("short_range") and not ctx.latched():
+        if ctx.task.wants("short_range"):
             yield from self._drive(ShortRange())
         if ctx.task.wants("latch"):
             yield from self._drive(Latch())

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from bus.proto import polybot_pb2 as pb
 from coordinator.docking.context import DockContext
-from coordinator.docking.motion import move_face, press, wait_latches
+from coordinator.docking.motion import give_way, move_face, press, wait_latches
 from coordinator.docking.phase import Done, Phase, PhaseFailed, Script
 
 
@@ -26,6 +26,8 @@ class ShortRange(Phase):
     def run(self, ctx: DockContext) -> Script:
         p = ctx.profile
         faces = ctx.faces
+        if ctx.latched():
+            return Done(pb.METHOD_WIGGLE, "already latched (a passive latch snapped in medium range)")
         # Every press starts from where medium range left the face: a press
         # that went wrong (an edge caught, the plate turned) is not built on.
         ctx.press_from = ctx.poses()[0], max(0.0, float(ctx.model_offset()[0]))
@@ -46,4 +48,10 @@ class ShortRange(Phase):
             yield from press(ctx, *ctx.press_from)
             if ctx.latched():
                 return Done(pb.METHOD_WIGGLE, f"latched on press {attempt + 1}")
+            # Pressed in but not home: let the bores pull the plate to the seat, then
+            # press on straight from where it settled.
+            yield from give_way(ctx, p.seat_relax_s)
+            yield from press(ctx, ctx.poses()[0], 0.0, wiggling=False)
+            if ctx.latched():
+                return Done(pb.METHOD_WIGGLE, f"latched after giving way, press {attempt + 1}")
         raise PhaseFailed(pb.REASON_PINS_NOT_SEATED, p.short_tries, p.short_tries)
