@@ -33,7 +33,9 @@ class DockingProfile:
     whose part errors can balance the equations 10-15 degrees off (the IR sees yaw weakly),
     while the joint encoders know it to about a degree."""
     press_m: float
-    """Short range presses this far past contact: G2 only to seat, G3 to snap its latch."""
+    """Short range presses this far past contact: G2 only to seat, G3 to snap its latch.
+    G3 6 mm, not 12: tuned on tuning trials 0, 1, 2 and 4 of g3_dock_7_1, where pressing
+    12 mm into a blocked plate dragged it 1.5 mm sideways in the bores, off its seat."""
     press_search_m: float
     """... and further, while the face still moves freely (G2 cannot see the gap). Tuned on
     tuning trials 28 and 75 of g2_grow_arm (medium range stopped 31 mm away, the model said
@@ -119,7 +121,8 @@ class DockingProfile:
     """Latch reports and IR must agree within this."""
     short_tries: int = 3
     seat_relax_s: float = 2.0
-    """Short range, pressed in but not latched: give way this long to the pins' bores."""
+    """Short range, pressed in but not latched: give way this long to the pins' bores, which
+    pull the plate toward its seat (assumed, not tuned)."""
     relax_s: float = 1.0
     """After latching: hold where the joints are for this long ..."""
     relax_every_s: float = 0.1
