@@ -33,6 +33,8 @@ class CenteringPolicy:
         self.gap_bias: float | None = None
         self.error = (0.0, 0.0)
         """The last centering step's lateral (m) and largest angle (rad) left, for the debug log."""
+        self.handed_over = False
+        """Auto: the computed offset has brought the faces to its aim; centering from now on."""
 
     def calibrate_gap(self, model: np.ndarray, measured: float) -> None:
         """Learn the kinematic model's gap error while the IR can still measure the gap."""
@@ -123,10 +125,11 @@ class CenteringPolicy:
         d[3:] = [wrap_angle(float(v)) for v in d[3:]]
         if translation_only:
             d[3:] = 0.0
-            # Aim just inside where choose_method hands over to centering (below the
-            # computed offset's band): aiming at the band's edge, noise-free readings never cross it.
-            goal[0] = max(end_gap, mr.G3_BAND[0] - self.profile.max_close_m / 2)
+            goal[0] = max(end_gap, self.profile.ir_gap_band_m[0])
             d[0] = goal[0] - p[0]
+            # Brought to where the IR still measures the gap: centering takes it from
+            # here (waiting for the gap estimate to leave the band could take for ever).
+            self.handed_over = self.handed_over or abs(d[0]) < 3e-4
         d = self.mask(d)
         lateral = math.hypot(p[1], p[2])
         angle = float(np.max(np.abs(d[3:])))

@@ -86,7 +86,8 @@ class MediumRange(Phase):
             model = ctx.model_offset()
             chosen = method_name
             if method_name == "auto":
-                chosen = mr.choose_method(ctx.gen, r, last, ambient=p.ambient_counts).method
+                chosen = "centering" if policy.handed_over else mr.choose_method(
+                    ctx.gen, r, last, ambient=p.ambient_counts).method
             step: Step | None = None
             if chosen == "computed_offset":
                 assert ctx.ir.readings is not None
