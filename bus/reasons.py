@@ -66,6 +66,16 @@ REASONS: dict[int, ReasonText] = {
     pb.REASON_PINS_NOT_SEATED: ReasonText(
         "short range pressed but the pins did not seat", "the pins to seat",
         "{value:.0f} presses, limit {limit:.0f}"),
+    pb.REASON_BEYOND_JOINT_LIMITS: ReasonText(
+        "only joint angles past the limits reach the target", "a target within the joint limits",
+        "a joint would turn {value:.0f}°, limit {limit:.0f}°"),
+    pb.REASON_SELF_COLLISION: ReasonText(
+        "the way to the target passes through the robot itself",
+        "a way to the target clear of the robot",
+        "modules would overlap by {value:.0f} mm"),
+    pb.REASON_DRIVE_OVERLOAD: ReasonText(
+        "a joint would hold more against gravity than its drive can",
+        "a pose the drives can hold", "{value:.2f} N m, drive limit {limit:.2f} N m"),
 }
 
 PHASES: dict[int, str] = {pb.LONG_RANGE: "long_range", pb.MEDIUM_RANGE: "medium_range",

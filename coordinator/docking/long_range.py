@@ -4,8 +4,8 @@ The kinematic model of both chains (configuration and sensed angles), the
 goal the mated pose backed off to the approach gap, IK (Newton/SVD), and the
 joints commanded there. The two faces get their emitter slots first. It ends
 when each face sees the other; if they do not, goals on rings around the
-first one (a spiral search), until they do. A goal beyond the moving chain's
-reach fails before anything moves.
+first one (a spiral search), until they do. A goal the moving chain cannot
+reach (:mod:`coordinator.kinematics.feasibility`) fails before anything moves.
 """
 
 from __future__ import annotations
@@ -16,8 +16,9 @@ import numpy as np
 
 from bus.proto import polybot_pb2 as pb
 from coordinator.docking.context import DockContext
-from coordinator.docking.motion import Motion, move_face
+from coordinator.docking.motion import Motion, move, move_face
 from coordinator.docking.phase import Done, Phase, PhaseFailed, Script
+from coordinator.kinematics import feasibility
 from physics.parts.geometry import transform
 from physics.parts.mating import mated_pose, nearest_orientation
 
@@ -30,12 +31,19 @@ def plan(ctx: DockContext, lateral: tuple[float, float] = (0.0, 0.0)) -> np.ndar
     return mated_pose(t_t @ transform((0.0, lateral[0], lateral[1])), ctx.orientation, ctx.gap)
 
 
-def check_reach(ctx: DockContext, goal: np.ndarray) -> None:
-    """Before anything moves: a goal beyond the moving chain's reach fails now, with the figures."""
+def check_reach(ctx: DockContext, goal: np.ndarray) -> feasibility.Verdict:
+    """Before anything moves: a goal out of reach (the chain's reach, the joint limits, a
+    way through the robot itself) fails now, with the figures."""
+    p = ctx.profile
     chain = ctx.model.mover
-    distance = float(np.linalg.norm(goal[:3, 3] - chain.first_hinge))
-    if distance > chain.reach:
-        raise PhaseFailed(pb.REASON_OUT_OF_REACH, distance * 1e3, chain.reach * 1e3)
+    verdict = feasibility.check(chain, goal, np.array(ctx.theta(chain)), ctx.mode,
+                                feasibility.body_of(ctx.sheet.length, ctx.sheet.width,
+                                                    ctx.sheet.height, ctx.sheet.mass,
+                                                    ctx.sheet.torque_limit, p.holding_fraction),
+                                p.long_range_ik_m, p.long_range_ik_rad)
+    if not verdict.ok:
+        raise PhaseFailed(verdict.reason, verdict.value, verdict.limit)
+    return verdict
 
 
 def look(ctx: DockContext) -> Motion:
@@ -74,9 +82,12 @@ class LongRange(Phase):
 
     def run(self, ctx: DockContext) -> Script:
         goal = plan(ctx)
-        check_reach(ctx, goal)
+        verdict = check_reach(ctx, goal)
         ctx.ir.start(ctx.now, ctx.orientation)
-        if not (yield from move_face(ctx, goal, patience_s=10.0)):
+        if verdict.alternative is not None:    # the branch clear of the robot, then the goal
+            yield from move(ctx, dict(zip(ctx.model.mover.module_ids, verdict.alternative)),
+                            patience_s=10.0)
+        if not (yield from move_face(ctx, goal, patience_s=10.0, required=False)):
             raise PhaseFailed(*ctx.waiting)
         if (yield from look(ctx)):
             return Done(pb.METHOD_INVERSE_KINEMATICS, "each face sees the other")

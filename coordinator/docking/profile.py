@@ -65,6 +65,14 @@ class DockingProfile:
     spiral_step_m: float = 0.008
     """Spiral search: lateral spacing of the goals' rings (the G3 band sees about +-20 mm)."""
     spiral_rings: int = 4
+    long_range_ik_m: float = 0.001
+    """Long range's goal counts as reached when IK ends this close (and ``long_range_ik_rad``):
+    a chain with fewer joints than the goal constrains reaches a goal a sensor bias has moved
+    only to within a fraction of a millimetre; medium range acquires within 30 mm and 20°."""
+    long_range_ik_rad: float = math.radians(1.0)
+    holding_fraction: float = 0.9
+    """A long-range pose may load a joint with at most this fraction of its drive's torque
+    against gravity: the rest moves it (assumed; hunt chains holding 95 % stalled, 84 % moved)."""
 
     # -- medium range
     medium_max_steps: int = 120

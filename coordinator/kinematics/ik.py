@@ -46,7 +46,7 @@ class IKOptions:
     rot_weight: float | None = None  # m per rad: weight of rotation errors (None: the chain's L)
     stall_window: int = 8            # stalled when the last this many steps together
     stall_gain: float = 1e-4         # ... lowered the squared error by less than this fraction
-    restarts: int = 16               # stalled short of the goal: retry from up to this many random starts
+    restarts: int = 16               # stalled short of the goal: retry from this many seeded starts
     seed: int = 0                    # seed of those starts
 
 
@@ -163,33 +163,54 @@ def _newton(residual: Residual, theta0: np.ndarray, lower: np.ndarray, upper: np
                 return th, "stalled", it, ev, cur
 
 
+def _starts(chain: DHChain, theta0: np.ndarray, opt: IKOptions) -> list[np.ndarray]:
+    """Seeded restart angles (no global RNG): alternately near ``theta0``, spreading wider
+    each time, and uniform over the joint range."""
+    rng = np.random.default_rng(opt.seed)
+    lo = np.where(np.isfinite(chain.lower), chain.lower, -math.pi)
+    hi = np.where(np.isfinite(chain.upper), chain.upper, math.pi)
+    out = []
+    for k in range(opt.restarts):
+        if k % 2:
+            out.append(rng.uniform(lo, hi))
+        else:
+            spread = math.pi * (k + 2) / (opt.restarts + 2)
+            out.append(np.clip(theta0 + rng.uniform(-spread, spread, theta0.shape), lo, hi))
+    return out
+
+
 def _solve(residual: Residual, theta0: np.ndarray, chain: DHChain, opt: IKOptions,
            describe: Callable[[str, np.ndarray, tuple], tuple[str, str]],
            restart: bool = True) -> IKResult:
-    """Run Newton from ``theta0``; when it stops short, from seeded random starts; keep the best."""
+    """Run Newton from ``theta0``; when it stops short, from every seeded start, and keep
+    the converged result nearest ``theta0`` (none converged: the lowest error)."""
     th, status, it, ev, cur = _newton(residual, theta0, chain.lower, chain.upper, opt)
     total_it, total_ev, starts = it, ev, 1
     if status != "converged" and restart and opt.restarts > 0:
-        rng = np.random.default_rng(opt.seed)
-        lo = np.where(np.isfinite(chain.lower), chain.lower, -math.pi)
-        hi = np.where(np.isfinite(chain.upper), chain.upper, math.pi)
         best = (float(cur[0] @ cur[0]), th, status, cur)
-        for _ in range(opt.restarts):
-            start = rng.uniform(lo, hi)
+        nearest = math.inf
+        for start in _starts(chain, theta0, opt):
             th2, st2, it2, ev2, cur2 = _newton(residual, start, chain.lower, chain.upper, opt)
             starts += 1
             total_it += it2
             total_ev += ev2
-            c2 = float(cur2[0] @ cur2[0])
-            if st2 == "converged" or c2 < best[0]:
-                best = (c2, th2, st2, cur2)
             if st2 == "converged":
-                break
+                away = float(np.abs(th2 - theta0).max())
+                if away < nearest:
+                    nearest, best = away, (float(cur2[0] @ cur2[0]), th2, st2, cur2)
+            elif nearest == math.inf and float(cur2[0] @ cur2[0]) < best[0]:
+                best = (float(cur2[0] @ cur2[0]), th2, st2, cur2)
         _, th, status, cur = best
+    return _result(chain, th, status, cur, describe, total_it, total_ev, starts)
+
+
+def _result(chain: DHChain, th: np.ndarray, status: str, cur: tuple,
+            describe: Callable[[str, np.ndarray, tuple], tuple[str, str]],
+            iterations: int, evaluations: int, starts: int) -> IKResult:
     code, reason = describe(status, th, cur)
     at_limit = (th >= chain.upper - 1e-12) | (th <= chain.lower + 1e-12)
     return IKResult(theta=th, converged=code == "converged", status=code, reason=reason,
-                    iterations=total_it, evaluations=total_ev,
+                    iterations=iterations, evaluations=evaluations,
                     residual_translation=cur[2], residual_rotation=cur[3],
                     pose=cur[4].copy(), cost=float(cur[0] @ cur[0]), at_limit=at_limit,
                     starts=starts)
@@ -252,10 +273,37 @@ def solve_ik(chain: DHChain, goal: np.ndarray | Sequence[float],
     the other joints take over its share); the step is scaled so that no
     joint moves more than ``options.max_step``; the new angles are clipped
     onto the limits. When Newton stalls short of the goal (a local minimum,
-    often against a limit), it is rerun from up to ``options.restarts``
-    seeded random starts and the best result kept, except when the goal is
-    proven beyond the chain's reach (status ``out_of_reach``).
+    often against a limit), it is rerun from ``options.restarts`` seeded
+    starts (near ``theta0`` and across the joint range) and the converged
+    result nearest ``theta0`` kept (none converged: the lowest error), except
+    when the goal is proven beyond the chain's reach (status ``out_of_reach``).
     """
+    residual, th0, describe, beyond, opt = _tip_problem(chain, goal, theta0, mode, plane, options)
+    # Restarts cannot help a goal proven beyond reach: the first run's closest pose stands.
+    return _solve(residual, th0, chain, opt, describe, restart=not beyond)
+
+
+def solve_ik_nearest(chain: DHChain, goal: np.ndarray | Sequence[float],
+                     theta0: Sequence[float] | None = None, mode: Mode = "pose",
+                     plane: np.ndarray | None = None, options: IKOptions | None = None
+                     ) -> list[IKResult]:
+    """Every distinct converged solution found from :func:`solve_ik`'s seeded starts,
+    nearest ``theta0`` first (largest joint change): the other branches of a goal."""
+    residual, th0, describe, beyond, opt = _tip_problem(chain, goal, theta0, mode, plane, options)
+    if beyond:
+        return []
+    found: list[IKResult] = []
+    for start in _starts(chain, th0, opt):
+        th, status, it, ev, cur = _newton(residual, start, chain.lower, chain.upper, opt)
+        if status == "converged" and all(float(np.abs(th - r.theta).max()) > 1e-3 for r in found):
+            found.append(_result(chain, th, status, cur, describe, it, ev, 1))
+    return sorted(found, key=lambda r: float(np.abs(r.theta - th0).max()))
+
+
+def _tip_problem(chain: DHChain, goal: np.ndarray | Sequence[float],
+                 theta0: Sequence[float] | None, mode: str, plane: np.ndarray | None,
+                 options: IKOptions | None) -> tuple[Residual, np.ndarray, Callable, bool, IKOptions]:
+    """The residual, start, describer and reach verdict of a tip goal (shared by the solvers)."""
     opt, weight = _options(chain, options)
     if mode not in _CONSTRAINTS:
         raise ValueError(f"unknown mode {mode!r}: use 'pose', 'planar' or 'position'")
@@ -268,9 +316,7 @@ def solve_ik(chain: DHChain, goal: np.ndarray | Sequence[float],
         raise ValueError(f"goal must be a 4x4 transform, got shape {g.shape}")
     pl = chain._pre if plane is None else np.asarray(plane, dtype=float)
     th0 = np.zeros(chain.n) if theta0 is None else chain._check(theta0)
-
     residual = tip_residual(chain, mode, g, pl, weight)
-
     # The tip stays within `reach` of the first hinge: beyond that, no angles can do it.
     d = g[:3, 3] - chain._pre[:3, 3]
     if mode == "planar":
@@ -278,8 +324,7 @@ def solve_ik(chain: DHChain, goal: np.ndarray | Sequence[float],
     excess = float(np.linalg.norm(d)) - chain.reach
     beyond = excess > opt.tol_translation
     describe = _describe_factory(chain, mode, _CONSTRAINTS[mode], excess if beyond else None)
-    # Restarts cannot help a goal proven beyond reach: the first run's closest pose stands.
-    return _solve(residual, th0, chain, opt, describe, restart=not beyond)
+    return residual, th0, describe, beyond, opt
 
 
 def solve_loop(chain: DHChain, theta0: Sequence[float] | None = None, orientation: int = 0,
