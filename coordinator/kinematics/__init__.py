@@ -2,7 +2,9 @@
 
 :mod:`~coordinator.kinematics.dh` is the chain model (DH parameters, FK, the
 analytic Jacobian, reversed and joined chains), :mod:`~coordinator.kinematics.residuals`
-what Newton's method minimises, :mod:`~coordinator.kinematics.ik` the solver.
+what Newton's method minimises, :mod:`~coordinator.kinematics.ik` the solver,
+:mod:`~coordinator.kinematics.feasibility` whether a goal can be reached before
+anything moves (reach, joint limits, the robot's own body, the drives' load).
 The names most callers need are here.
 """
 
