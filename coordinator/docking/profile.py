@@ -70,9 +70,10 @@ class DockingProfile:
     a chain with fewer joints than the goal constrains reaches a goal a sensor bias has moved
     only to within a fraction of a millimetre; medium range acquires within 30 mm and 20°."""
     long_range_ik_rad: float = math.radians(1.0)
-    holding_fraction: float = 0.9
+    holding_fraction: float = 1.0
     """A long-range pose may load a joint with at most this fraction of its drive's torque
-    against gravity: the rest moves it (assumed; hunt chains holding 95 % stalled, 84 % moved)."""
+    against gravity. The whole torque: a pose that needs more cannot be held. Not tighter:
+    g3_two_nodes_3d tuning trial 1 moved through 93 % of it and docked."""
 
     # -- medium range
     medium_max_steps: int = 120

@@ -46,7 +46,7 @@ class IKOptions:
     rot_weight: float | None = None  # m per rad: weight of rotation errors (None: the chain's L)
     stall_window: int = 8            # stalled when the last this many steps together
     stall_gain: float = 1e-4         # ... lowered the squared error by less than this fraction
-    restarts: int = 16               # stalled short of the goal: retry from this many seeded starts
+    restarts: int = 16               # stalled short of the goal: retry from up to this many seeded starts
     seed: int = 0                    # seed of those starts
 
 
@@ -163,12 +163,17 @@ def _newton(residual: Residual, theta0: np.ndarray, lower: np.ndarray, upper: np
                 return th, "stalled", it, ev, cur
 
 
+def _range(chain: DHChain) -> tuple[np.ndarray, np.ndarray]:
+    """The joints' range for random starts (a free joint: one turn)."""
+    return (np.where(np.isfinite(chain.lower), chain.lower, -math.pi),
+            np.where(np.isfinite(chain.upper), chain.upper, math.pi))
+
+
 def _starts(chain: DHChain, theta0: np.ndarray, opt: IKOptions) -> list[np.ndarray]:
-    """Seeded restart angles (no global RNG): alternately near ``theta0``, spreading wider
-    each time, and uniform over the joint range."""
+    """Seeded starts for the other branches of a goal (no global RNG): alternately near
+    ``theta0``, spreading wider each time, and uniform over the joint range."""
     rng = np.random.default_rng(opt.seed)
-    lo = np.where(np.isfinite(chain.lower), chain.lower, -math.pi)
-    hi = np.where(np.isfinite(chain.upper), chain.upper, math.pi)
+    lo, hi = _range(chain)
     out = []
     for k in range(opt.restarts):
         if k % 2:
@@ -182,24 +187,25 @@ def _starts(chain: DHChain, theta0: np.ndarray, opt: IKOptions) -> list[np.ndarr
 def _solve(residual: Residual, theta0: np.ndarray, chain: DHChain, opt: IKOptions,
            describe: Callable[[str, np.ndarray, tuple], tuple[str, str]],
            restart: bool = True) -> IKResult:
-    """Run Newton from ``theta0``; when it stops short, from every seeded start, and keep
-    the converged result nearest ``theta0`` (none converged: the lowest error)."""
+    """Run Newton from ``theta0``; when it stops short, from seeded random starts until one
+    converges; keep the best."""
     th, status, it, ev, cur = _newton(residual, theta0, chain.lower, chain.upper, opt)
     total_it, total_ev, starts = it, ev, 1
     if status != "converged" and restart and opt.restarts > 0:
+        rng = np.random.default_rng(opt.seed)
+        lo, hi = _range(chain)
         best = (float(cur[0] @ cur[0]), th, status, cur)
-        nearest = math.inf
-        for start in _starts(chain, theta0, opt):
+        for _ in range(opt.restarts):
+            start = rng.uniform(lo, hi)
             th2, st2, it2, ev2, cur2 = _newton(residual, start, chain.lower, chain.upper, opt)
             starts += 1
             total_it += it2
             total_ev += ev2
+            c2 = float(cur2[0] @ cur2[0])
+            if st2 == "converged" or c2 < best[0]:
+                best = (c2, th2, st2, cur2)
             if st2 == "converged":
-                away = float(np.abs(th2 - theta0).max())
-                if away < nearest:
-                    nearest, best = away, (float(cur2[0] @ cur2[0]), th2, st2, cur2)
-            elif nearest == math.inf and float(cur2[0] @ cur2[0]) < best[0]:
-                best = (float(cur2[0] @ cur2[0]), th2, st2, cur2)
+                break
         _, th, status, cur = best
     return _result(chain, th, status, cur, describe, total_it, total_ev, starts)
 
@@ -273,10 +279,10 @@ def solve_ik(chain: DHChain, goal: np.ndarray | Sequence[float],
     the other joints take over its share); the step is scaled so that no
     joint moves more than ``options.max_step``; the new angles are clipped
     onto the limits. When Newton stalls short of the goal (a local minimum,
-    often against a limit), it is rerun from ``options.restarts`` seeded
-    starts (near ``theta0`` and across the joint range) and the converged
-    result nearest ``theta0`` kept (none converged: the lowest error), except
-    when the goal is proven beyond the chain's reach (status ``out_of_reach``).
+    often against a limit), it is rerun from up to ``options.restarts``
+    seeded random starts and the best result kept, except when the goal is
+    proven beyond the chain's reach (status ``out_of_reach``). The other
+    branches of a goal, nearest ``theta0`` first: :func:`solve_ik_nearest`.
     """
     residual, th0, describe, beyond, opt = _tip_problem(chain, goal, theta0, mode, plane, options)
     # Restarts cannot help a goal proven beyond reach: the first run's closest pose stands.
