@@ -70,10 +70,11 @@ class DockingProfile:
     a chain with fewer joints than the goal constrains reaches a goal a sensor bias has moved
     only to within a fraction of a millimetre; medium range acquires within 30 mm and 20°."""
     long_range_ik_rad: float = math.radians(1.0)
-    holding_fraction: float = 1.0
-    """A long-range pose may load a joint with at most this fraction of its drive's torque
-    against gravity. The whole torque: a pose that needs more cannot be held. Not tighter:
-    g3_two_nodes_3d tuning trial 1 moved through 93 % of it and docked."""
+    holding_fraction: float = 0.9
+    """A long-range move may load a joint with at most this fraction of its drive's torque
+    against gravity; the rest is headroom for moving and for the load's growth as a bent
+    joint sags. Measured: a random layout loaded to 94 % collapsed 84° on the way
+    (tests/test_layouts_property.py), one at 93 % held (g3_two_nodes_3d tuning trial 1)."""
 
     # -- medium range
     medium_max_steps: int = 120
