@@ -75,7 +75,7 @@ REASONS: dict[int, ReasonText] = {
         "modules would overlap by {value:.0f} mm"),
     pb.REASON_DRIVE_OVERLOAD: ReasonText(
         "a joint would hold more against gravity than its drive can",
-        "a pose the drives can hold", "{value:.2f} N m, drive limit {limit:.2f} N m"),
+        "a pose the drives can hold", "{value:.2f} N m, limit {limit:.2f} N m"),
 }
 
 PHASES: dict[int, str] = {pb.LONG_RANGE: "long_range", pb.MEDIUM_RANGE: "medium_range",

@@ -39,7 +39,7 @@ def check_reach(ctx: DockContext, goal: np.ndarray) -> feasibility.Verdict:
     verdict = feasibility.check(chain, goal, np.array(ctx.theta(chain)), ctx.mode,
                                 feasibility.body_of(ctx.sheet.length, ctx.sheet.width,
                                                     ctx.sheet.height, ctx.sheet.mass,
-                                                    ctx.sheet.torque_limit, p.holding_fraction),
+                                                    ctx.sheet.torque_limit, p.overload_fraction),
                                 p.long_range_ik_m, p.long_range_ik_rad)
     if not verdict.ok:
         raise PhaseFailed(verdict.reason, verdict.value, verdict.limit)

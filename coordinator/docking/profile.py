@@ -70,11 +70,11 @@ class DockingProfile:
     a chain with fewer joints than the goal constrains reaches a goal a sensor bias has moved
     only to within a fraction of a millimetre; medium range acquires within 30 mm and 20°."""
     long_range_ik_rad: float = math.radians(1.0)
-    holding_fraction: float = 0.9
-    """A long-range move may load a joint with at most this fraction of its drive's torque
-    against gravity; the rest is headroom for moving and for the load's growth as a bent
-    joint sags. Measured: a random layout loaded to 94 % collapsed 84° on the way
-    (tests/test_layouts_property.py), one at 93 % held (g3_two_nodes_3d tuning trial 1)."""
+    overload_fraction: float = 1.25
+    """Long range refuses a move that loads a joint against gravity with more than this
+    fraction of its drive's torque: clearly beyond the drive. Nearer the limit outcomes are
+    mixed (measured: loads of 93 % and 101 % held and docked on g3_two_nodes_3d tuning
+    trials 1 and 2, one of 94 % collapsed on a random layout), so those are not refused."""
 
     # -- medium range
     medium_max_steps: int = 120

@@ -38,7 +38,7 @@ class Body:
     mass_kg: float
     """One segment (a node weighs half as much, as one half)."""
     max_load_nm: float
-    """The most static torque a joint may hold against gravity and still move."""
+    """The most static torque against gravity a move may ask of a joint."""
     samples: int = 12
     """Poses checked along the way from the current angles to the goal's."""
 
@@ -61,15 +61,15 @@ class Verdict:
 
 
 def body_of(length: float, width: float, height: float, mass: float, torque_limit: float,
-            holding: float) -> Body:
+            overload: float) -> Body:
     """The model of modules ``length`` x ``width`` x ``height`` of ``mass`` whose drives give
-    ``torque_limit``, of which at most the fraction ``holding`` may go to holding a pose.
+    ``torque_limit``; a static load above ``overload`` times that is refused.
 
     The capsules are thinner than the shells (a fraction of the half length): they catch
     a chain passing through itself and leave room for the docking faces, an approach gap
     apart.
     """
-    return Body(0.4 * min(length / 2, width, height), mass, holding * torque_limit)
+    return Body(0.4 * min(length / 2, width, height), mass, overload * torque_limit)
 
 
 def pieces(chain: DHChain, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
