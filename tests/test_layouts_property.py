@@ -158,8 +158,8 @@ def test_long_range_to_a_reachable_target_ends_in_the_acquisition_region(
     raw = dict(raw, errors={})                              # the default hardware errors
     sc = parse_scenario(raw)
     chain = _model(sc)
-    # Within 30 degrees: loads near the drives' torque (90-125 %) are neither refused nor
-    # always reached (coordinator/docking/profile.py, overload_fraction).
+    # Within 30 degrees: loads just under the drives' torque are not refused and not always
+    # held on the way (coordinator/docking/profile.py, overload_fraction).
     theta = np.radians(data.draw(st.lists(st.floats(-30, 30), min_size=chain.n,
                                           max_size=chain.n)))
     if fz.clearance(chain, theta, fz.body_of(sc.generation.length, sc.generation.width,

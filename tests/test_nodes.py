@@ -28,7 +28,7 @@ from physics.parts.geometry import transform
 from physics.scenario import parse_scenario
 
 G3 = datasheet("G3")
-BODY = fz.body_of(G3.length, G3.width, G3.height, G3.mass, G3.torque_limit, 1.25)
+BODY = fz.body_of(G3.length, G3.width, G3.height, G3.mass, G3.torque_limit, 1.0)
 ONLY_FIRST = IKOptions(restarts=0)      # no other branches: the first solution's verdict
 
 # Found by the random-layout hunt (its seed 4): fails on the code before the fix.
@@ -127,7 +127,7 @@ def test_a_pose_the_drives_cannot_hold_fails_with_the_load() -> None:
     # The middles of the 15 halves past the first hinge: L/4, 3L/4, ...
     lever = sum(G3.length * (k + 0.5) / 2 for k in range(15))
     assert verdict.value == pytest.approx(half * lever, rel=0.05)
-    assert verdict.limit == pytest.approx(1.25 * G3.torque_limit)
+    assert verdict.limit == pytest.approx(G3.torque_limit)
 
 
 def test_a_goal_reached_within_the_tolerance_counts_as_reached() -> None:

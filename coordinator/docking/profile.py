@@ -70,11 +70,12 @@ class DockingProfile:
     a chain with fewer joints than the goal constrains reaches a goal a sensor bias has moved
     only to within a fraction of a millimetre; medium range acquires within 30 mm and 20°."""
     long_range_ik_rad: float = math.radians(1.0)
-    overload_fraction: float = 1.25
+    overload_fraction: float = 1.0
     """Long range refuses a move that loads a joint against gravity with more than this
-    fraction of its drive's torque: clearly beyond the drive. Nearer the limit outcomes are
-    mixed (measured: loads of 93 % and 101 % held and docked on g3_two_nodes_3d tuning
-    trials 1 and 2, one of 94 % collapsed on a random layout), so those are not refused."""
+    fraction of its drive's torque: more than the drive can hold. Near the limit outcomes
+    are mixed either side (g3_two_nodes_3d tuning trials: 93 % and 101 % held and docked,
+    trial 5 over 100 % collapsed 53°; a random layout at 94 % collapsed), so the limit is
+    the drive's torque itself, not a tuned margin."""
 
     # -- medium range
     medium_max_steps: int = 120
