@@ -67,6 +67,17 @@ class DockingProfile:
     spiral_step_m: float = 0.008
     """Spiral search: lateral spacing of the goals' rings (the G3 band sees about +-20 mm)."""
     spiral_rings: int = 4
+    long_range_ik_m: float = 0.001
+    """Long range's goal counts as reached when IK ends this close (and ``long_range_ik_rad``):
+    a chain with fewer joints than the goal constrains reaches a goal a sensor bias has moved
+    only to within a fraction of a millimetre; medium range acquires within 30 mm and 20°."""
+    long_range_ik_rad: float = math.radians(1.0)
+    overload_fraction: float = 1.0
+    """Long range refuses a move that loads a joint against gravity with more than this
+    fraction of its drive's torque: more than the drive can hold. Near the limit outcomes
+    are mixed either side (g3_two_nodes_3d tuning trials: 93 % and 101 % held and docked,
+    trial 5 over 100 % collapsed 53°; a random layout at 94 % collapsed), so the limit is
+    the drive's torque itself, not a tuned margin."""
 
     # -- medium range
     medium_max_steps: int = 120
