@@ -263,7 +263,8 @@ def latch_near_edge(presses: int, wiggles: int = 5) -> dict[str, Any]:
 
 # ---------------------------------------------------------------- the table
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
-SHIPPED = ("g2_grow_arm", "g2_long_range_24", "g3_dock_7_1", "g3_dock_3d", "loop_close")
+SHIPPED = ("g2_grow_arm", "g2_long_range_24", "g3_dock_7_1", "g3_dock_3d", "loop_close",
+           "g3_two_nodes_3d")
 
 
 def reproduce(trials: int, sizes: tuple[int, ...], seeds: int, jobs: int, out_dir: Path,
@@ -312,7 +313,8 @@ SCENARIO_PAPER = {"g2_grow_arm": QUOTES["g2_grow"].cell(),
                   "g3_dock_7_1": (f"{QUOTES['g3_seven'].cell()}; {QUOTES['g3_not_latched'].cell()}"
                                   f": latching is {BEYOND['g3_latching']}"),
                   "g3_dock_3d": BEYOND["scenario"] + " (G3 in 3-D, onto a misplaced frame)",
-                  "loop_close": BEYOND["scenario"] + " (a snake closing into a loop)"}
+                  "loop_close": BEYOND["scenario"] + " (a snake closing into a loop)",
+                  "g3_two_nodes_3d": BEYOND["scenario"] + " (a 3-D G3 arm with two passive nodes)"}
 
 
 def table_rows(r: dict[str, Any], command: str) -> list[tuple[str, str, str, str]]:

@@ -87,14 +87,15 @@ class LongRange(Phase):
         if verdict.alternative is not None:    # the branch clear of the robot, then the goal
             yield from move(ctx, dict(zip(ctx.model.mover.module_ids, verdict.alternative)),
                             patience_s=10.0)
-        if not (yield from move_face(ctx, goal, patience_s=10.0, required=False)):
+        if not (yield from move_face(ctx, goal, patience_s=10.0, required=False,
+                                     same_branch=False)):
             raise PhaseFailed(*ctx.waiting)
         if (yield from look(ctx)):
             return Done(pb.METHOD_INVERSE_KINEMATICS, "each face sees the other")
         # Spiral search (paper IV-A): goals around the first, ring by ring.
         for point in spiral(ctx):
             goal = plan(ctx, point)
-            if not (yield from move_face(ctx, goal, required=False)):
+            if not (yield from move_face(ctx, goal, required=False, same_branch=False)):
                 continue
             if (yield from look(ctx)):
                 return Done(pb.METHOD_SPIRAL_SEARCH, f"each face sees the other at spiral point "

@@ -21,7 +21,7 @@ from bus.flash import Face
 from bus.proto import polybot_pb2 as pb
 from coordinator.docking.context import DockContext
 from coordinator.docking.phase import PhaseFailed
-from coordinator.kinematics import DHChain, IKResult, solve_ik
+from coordinator.kinematics import DHChain, IKOptions, IKResult, solve_ik
 from physics.parts.geometry import invert, transform
 
 log = logging.getLogger("polybot.coordinator")
@@ -67,22 +67,31 @@ def move(ctx: DockContext, targets: dict[int, float], speed: float | None = None
             return False
 
 
-def ik(ctx: DockContext, chain: DHChain, goal: np.ndarray, theta: list[float]) -> IKResult:
+SAME_BRANCH = IKOptions(restarts=0)
+"""Near the other plate: Newton from where the joints are, and its closest pose if it stops
+short. Restarts from random angles find other branches, 50-75 degrees away on 3-D chains,
+and swing the plate off the other one (tuning trials of g3_two_nodes_3d)."""
+
+
+def ik(ctx: DockContext, chain: DHChain, goal: np.ndarray, theta: list[float],
+       same_branch: bool = False) -> IKResult:
     """Joint angles of ``chain`` that put its tip face at ``goal``, from ``theta``."""
-    return solve_ik(chain, goal, theta, mode=ctx.mode)
+    return solve_ik(chain, goal, theta, mode=ctx.mode,
+                    options=SAME_BRANCH if same_branch else None)
 
 
 def move_face(ctx: DockContext, goal: np.ndarray, speed: float | None = None,
               tolerance: float | None = None, patience_s: float = 2.0,
-              required: bool = True) -> Motion:
+              required: bool = True, same_branch: bool = True) -> Motion:
     """Inverse kinematics of the moving chain to put its tip face at ``goal``, then move.
 
     ``required``: no IK solution fails the phase (otherwise the closest pose found is used).
+    ``same_branch``: stay on the joints' current IK branch (every move but long range's).
     """
     p = ctx.profile
     tolerance = p.move_tolerance_rad if tolerance is None else tolerance
     chain = ctx.model.mover
-    result = ik(ctx, chain, goal, ctx.theta(chain))
+    result = ik(ctx, chain, goal, ctx.theta(chain), same_branch)
     ctx.debug.on_move(goal, ctx.moving_face, result.converged,
                       result.residual_translation, result.residual_rotation)
     if not result.converged and required:

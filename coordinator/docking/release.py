@@ -46,7 +46,8 @@ class Release(Phase):
             grown = ctx.model.grown(ctx.orientation)
             theta = DHChain.join_angles(ctx.theta(mover), ctx.theta(target))
             tip = grown.fk(theta)
-            result = ik(ctx, grown, tip @ transform((-p.back_off_m, 0.0, 0.0)), list(theta))
+            result = ik(ctx, grown, tip @ transform((-p.back_off_m, 0.0, 0.0)), list(theta),
+                        same_branch=True)
             n_m = len(mover.module_ids)
             targets = dict(zip(mover.module_ids, (float(t) for t in result.theta[:n_m])))
             # The joined chain walks the target chain backwards (join_angles' inverse).
