@@ -147,12 +147,26 @@ class Topic:
 
 
 # ------------------------------------------------------------------ checks
+# Every check's text begins with one word that says what kind of problem it
+# is: receivers count drops by that word (``bus.node.Node.drop``).
 def _finite(*names: str) -> Validator:
     def check(msg: Message) -> str | None:
         for name in names:
             value = getattr(msg, name)
             if not math.isfinite(value):
-                return f"{name} is {value}"
+                return f"non-finite {name} ({value})"
+        return None
+
+    return check
+
+
+def _at_most(**limits: int) -> Validator:
+    """Integer fields that index something small: a plate face (0, 1), a quarter turn (0..3)."""
+    def check(msg: Message) -> str | None:
+        for name, limit in limits.items():
+            value = getattr(msg, name)
+            if value > limit:
+                return f"out-of-range {name} {value} (at most {limit})"
         return None
 
     return check
@@ -175,21 +189,76 @@ FLOAT32_SLACK = 1e-6
 
 def _angle_within_turn(msg: Message) -> str | None:
     if abs(msg.angle_rad) > math.pi + FLOAT32_SLACK:
-        return f"angle_rad {msg.angle_rad:.3f} is outside [-pi, pi]"
+        return f"out-of-range angle_rad {msg.angle_rad:.3f}: outside [-pi, pi]"
     if msg.max_speed_rad_s < 0:
-        return f"max_speed_rad_s {msg.max_speed_rad_s} is negative"
+        return f"out-of-range max_speed_rad_s {msg.max_speed_rad_s}: negative"
     return None
 
 
 def _torque_non_negative(msg: Message) -> str | None:
-    return None if msg.torque_limit_nm >= 0 else f"torque_limit_nm {msg.torque_limit_nm} is negative"
+    return (None if msg.torque_limit_nm >= 0
+            else f"out-of-range torque_limit_nm {msg.torque_limit_nm}: negative")
 
 
 def _truth_finite(msg: Message) -> str | None:
     for p in msg.plates:
         if not all(math.isfinite(v) for v in (p.px, p.py, p.pz, p.qw, p.qx, p.qy, p.qz)):
-            return f"plate {p.module_id}/{p.face} pose is not finite"
+            return f"non-finite plate {p.module_id}/{p.face} pose: the pose is not finite"
+    for j in msg.joints:
+        if not all(math.isfinite(v) for v in (j.angle_rad, j.velocity_rad_s, j.torque_nm)):
+            return f"non-finite joint {j.module_id} in the truth"
     return None
+
+
+def _slot_consistent(msg: Message) -> str | None:
+    if msg.n_slots == 0 or msg.slot_us == 0 or msg.slot >= msg.n_slots:
+        return f"inconsistent slot {msg.slot} of {msg.n_slots}, {msg.slot_us} us long"
+    return None
+
+
+IR_DETECTORS = (2, 4)    # G2's two receivers, G3's four detectors (modules/ir.py)
+IR_EMITTERS = 4
+
+
+def _ir_set_consistent(msg: Message) -> str | None:
+    if msg.n_detectors not in IR_DETECTORS:
+        return f"out-of-range n_detectors {msg.n_detectors} (one of {IR_DETECTORS})"
+    if len(msg.values) != IR_EMITTERS * msg.n_detectors:
+        return (f"inconsistent sample set: {len(msg.values)} values for {IR_EMITTERS} emitters x "
+                f"{msg.n_detectors} detectors")
+    return None
+
+
+def _latch_action(msg: Message) -> str | None:
+    if msg.action not in (pb.LATCH_ACTION_OPEN, pb.LATCH_ACTION_CLOSE):
+        return f"out-of-range action {msg.action} (open or close)"
+    return None
+
+
+def _sense_sane(msg: Message) -> str | None:
+    if msg.period_ns == 0:
+        return "out-of-range period_ns 0"
+    if not (math.isfinite(msg.clock_offset_s) and math.isfinite(msg.clock_rate)):
+        return f"non-finite clock ({msg.clock_offset_s}, {msg.clock_rate})"
+    return None
+
+
+def defined_enums(msg: Message) -> str | None:
+    """Every enum field set to a value the schema defines (proto3 parses any number)."""
+    for field, value in msg.ListFields():
+        enum = field.enum_type
+        if enum is None:
+            continue
+        for v in (value if field.is_repeated else (value,)):
+            if enum.values_by_number.get(v) is None:
+                return f"out-of-range {field.name} {v} (not a {enum.name})"
+    return None
+
+
+MAX_BYTES = {"bus": 1024}
+"""Largest payload a receiver takes, by plane (robot-bus messages fit a few CAN frames);
+other planes: :data:`MAX_OTHER_BYTES`."""
+MAX_OTHER_BYTES = 1 << 20
 
 
 # --------------------------------------------------------------- catalogue
@@ -250,7 +319,8 @@ ELECTION = Topic(
     )),
 )
 SLOT_ASSIGN = Topic(
-    "slot_assign", Plane.BUS, "slot_assign/{src}/{module}", pb.SlotAssign, None,
+    "slot_assign", Plane.BUS, "slot_assign/{src}/{module}", pb.SlotAssign,
+    _all(_at_most(face=1), _slot_consistent),
     CanLayout(0x2C, ("src", "target_module"), (
         CanField("epoch", 16),
         CanField("face", 8, limit=1),
@@ -269,7 +339,7 @@ SLOT_SYNC = Topic(
     )),
 )
 IR_SAMPLES = Topic(
-    "ir", Plane.BUS, "ir/{src}", pb.IrSampleSet, None,
+    "ir", Plane.BUS, "ir/{src}", pb.IrSampleSet, _all(_at_most(face=1), _ir_set_consistent),
     CanLayout(0x60, ("src",), (     # bulk data: the lowest priority
         CanField("frame", 3),       # index of this frame in the message
         CanField("face", 1),
@@ -281,7 +351,8 @@ IR_SAMPLES = Topic(
         per_fd_frame=16, items_per=("n_detectors", 4)),  # CAN FD: one frame; 4 emitters
 )
 LATCH_COMMAND = Topic(
-    "latch_cmd", Plane.BUS, "latch_cmd/{src}/{module}", pb.LatchCommand, None,
+    "latch_cmd", Plane.BUS, "latch_cmd/{src}/{module}", pb.LatchCommand,
+    _all(_at_most(face=1), _latch_action),
     CanLayout(0x10, ("src", "target_module"), (   # safety first: latches win arbitration
         CanField("epoch", 16),
         CanField("face", 8, limit=1),
@@ -290,7 +361,8 @@ LATCH_COMMAND = Topic(
     )),
 )
 LATCH_REPORT = Topic(
-    "latch", Plane.BUS, "latch/{src}", pb.LatchReport, _finite("temperature_c"),
+    "latch", Plane.BUS, "latch/{src}", pb.LatchReport,
+    _all(_at_most(face=1), _finite("temperature_c")),
     CanLayout(0x40, ("src",), (
         CanField("face", 8, limit=1),
         CanField("state", 8),
@@ -300,7 +372,8 @@ LATCH_REPORT = Topic(
     )),
 )
 FACE_CONTACT = Topic(
-    "contact", Plane.BUS, "contact/{src}", pb.FaceContact, None,
+    "contact", Plane.BUS, "contact/{src}", pb.FaceContact,
+    _at_most(face=1, peer_face=1, orientation=3),
     CanLayout(0x50, ("src",), (
         CanField("face", 8, limit=1),
         CanField("peer_module", 8),
@@ -310,7 +383,8 @@ FACE_CONTACT = Topic(
     )),
 )
 TOPOLOGY = Topic(
-    "topology", Plane.BUS, "topology/{src}", pb.TopologyChange, None,
+    "topology", Plane.BUS, "topology/{src}", pb.TopologyChange,
+    _at_most(face_a=1, face_b=1, orientation=3),
     CanLayout(0x38, ("src",), (
         CanField("epoch", 16),
         CanField("module_a", 8),
@@ -322,7 +396,7 @@ TOPOLOGY = Topic(
         CanField("seq", 16),
     )),
 )
-SENSE = Topic("sense", Plane.HW, "{module}/sense", pb.Sense)
+SENSE = Topic("sense", Plane.HW, "{module}/sense", pb.Sense, _sense_sane)
 DRIVE = Topic(
     "drive", Plane.HW, "{module}/drive", pb.Drive,
     _all(_finite("setpoint_rad", "torque_limit_nm"), _torque_non_negative), sender="module",
@@ -333,7 +407,6 @@ CAN_TICK = Topic("can_tick", Plane.SIM, "can_tick", pb.CanTick)
 TRUTH = Topic("truth", Plane.TRUTH, "state", pb.Truth, _truth_finite)
 CAN_FRAME = Topic("can_frame", Plane.CAN, "frames", pb.CanFrame)
 SIM_CLOCK = Topic("sim_clock", Plane.SIM, "clock", pb.SimClock)
-TRUTH = Topic("truth", Plane.TRUTH, "state", pb.Truth, _truth_finite)
 COORDINATOR_DEBUG = Topic("coordinator_debug", Plane.DEBUG, "coordinator/{src}",
                           pb.CoordinatorDebug)
 LIVELINESS_SEEN = Topic("liveliness_seen", Plane.DEBUG, "liveliness/{src}", pb.LivelinessChange)
@@ -343,6 +416,13 @@ TOPICS: tuple[Topic, ...] = (
     LATCH_COMMAND, LATCH_REPORT, FACE_CONTACT, TOPOLOGY, SENSE, DRIVE, SIM_STATUS, SIM_CONTROL,
     SIM_CLOCK, CAN_TICK, TRUTH, CAN_FRAME, COORDINATOR_DEBUG, LIVELINESS_SEEN,
 )
+
+
+def sender_keyexprs(robot: str, module: int) -> list[str]:
+    """Every key only ``module`` may send on: its robot-bus and debug keys, its drive."""
+    return [t.keyexpr(robot, src=module) for t in TOPICS
+            if t.sender == "src" and t.plane in (Plane.BUS, Plane.DEBUG)] + [
+        DRIVE.key(robot, module=module)]
 
 
 def robot_prefix(robot: str) -> str:
@@ -373,7 +453,16 @@ def module_of_key(key: str) -> int | None:
 
 
 def decode(topic: Topic, payload: bytes) -> Message:
-    """Parse and check a payload; raise :class:`MalformedMessage` with the reason."""
+    """Parse and check a payload; raise :class:`MalformedMessage` with the reason.
+
+    The checks: its size, that it parses, its schema version, enum fields
+    the schema defines, and the topic's own check (finite values, faces and
+    turns in range, consistent counts).
+    """
+    limit = MAX_BYTES.get(topic.plane.value, MAX_OTHER_BYTES)
+    if len(payload) > limit:
+        raise MalformedMessage(topic.name, f"oversized payload of {len(payload)} bytes "
+                               f"(at most {limit})")
     msg = topic.message()
     try:
         msg.ParseFromString(payload)
@@ -383,10 +472,11 @@ def decode(topic: Topic, payload: bytes) -> Message:
         raise MalformedMessage(
             topic.name, f"schema version {msg.header.schema}, expected {SCHEMA_VERSION}"
         )
-    if topic.validate is not None:
+    problem = defined_enums(msg)
+    if problem is None and topic.validate is not None:
         problem = topic.validate(msg)
-        if problem:
-            raise MalformedMessage(topic.name, problem)
+    if problem:
+        raise MalformedMessage(topic.name, problem)
     return msg
 
 

@@ -9,8 +9,10 @@ from __future__ import annotations
 import argparse
 import os
 import signal
+import sys
 import threading
-from collections.abc import Callable
+from collections import Counter
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 from bus.node import Node
@@ -37,6 +39,9 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
                    help="can: the robot bus on a CAN bus, everything else on Zenoh")
     g.add_argument("--can-report", type=Path, default=None, metavar="FILE",
                    help="write what this process's CAN controller saw here at exit (JSON)")
+    g.add_argument("--bus-report", type=Path, default=None, metavar="FILE",
+                   help="write what this process's receivers dropped and missed here at exit "
+                        "(JSON, bus/report.py)")
     from bus.can.settings import add_can_args
 
     add_can_args(parser)
@@ -73,6 +78,26 @@ def write_can_report(transport: Transport, args: argparse.Namespace) -> None:
     if args.can_report is not None and isinstance(transport, RobotBusOnCan):
         args.can_report.parent.mkdir(parents=True, exist_ok=True)
         args.can_report.write_text(transport.can.report().to_json())
+
+
+def write_bus_report(node: Node, args: argparse.Namespace,
+                     extra: Mapping[tuple[str, str], int] | None = None) -> None:
+    """At exit: what this process dropped and missed (its CAN controller's drops and
+    ``extra``, e.g. what the recorder logged malformed, too)."""
+    from bus.can.routing import RobotBusOnCan
+    from bus.report import BusReport
+
+    if args.bus_report is None:
+        return
+    transport = node.transport
+    more = Counter(extra or {})
+    if isinstance(transport, RobotBusOnCan):
+        more.update(transport.can.dropped)
+    try:
+        BusReport.of(node, more).write(args.bus_report)
+    except OSError as err:      # a full disk: say so, the exit status stays the process's
+        print(f"{node.name}: could not write {args.bus_report} ({err.strerror or err})",
+              file=sys.stderr)
 
 
 def exit_on_signals() -> threading.Event:

@@ -6,25 +6,60 @@ and counts, logs once and drops what is malformed. Handlers run either
 ``local`` run uses this) or ``queued`` (handed to the thread that calls
 :meth:`Node.spin_once`, as module processes do), so component code is the
 same in one process and in many.
+
+What a receiver checks, in order (each failure counted under its first word):
+the payload's size, that it decodes, its schema version and the topic's own
+check (``bus.catalogue.decode``); that the key names a sender and the header
+claims that one ("forged"); that a command's key names the module the
+message addresses ("misaddressed"); and, on keys this node sends on itself
+(:meth:`Node.guard_own`), that it sent the message ("impersonated": on an
+open bus anyone can use any key, so only the named sender can tell). Sequence
+numbers are watched per key: a jump means messages that never arrived
+(:attr:`Node.lost`), a number not above the last one a copy or a second
+sender (:attr:`Node.out_of_order`); neither is dropped here (the firmware
+refuses copies of commands itself).
 """
 
 from __future__ import annotations
 
 import logging
 import queue
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from typing import Any
 
 from google.protobuf.message import Message
 
-from bus.catalogue import SCHEMA_VERSION, Topic, decode
+from bus.catalogue import SCHEMA_VERSION, Topic, decode, topic_of_key
 from bus.errors import MalformedMessage
-from bus.transport import Handle, SampleCallback, TokenCallback, Transport
+from bus.transport import Handle, SampleCallback, TokenCallback, Transport, keyexpr_matches
 
 log = logging.getLogger("polybot.bus")
 
 MessageHandler = Callable[[Message, str], None]
+MAX_TRACKED_KEYS = 4096     # per subscription: a flood of new keys cannot grow it further
+OWN_REMEMBERED = 256        # own recent publications per key, to recognise their echo
+
+
+class _Sequence:
+    """The newest sequence number seen per key, for one subscription."""
+
+    def __init__(self, node: Node, topic: Topic) -> None:
+        self.node, self.topic = node, topic
+        self.last: dict[str, int] = {}
+
+    def see(self, key: str, seq: int) -> None:
+        last = self.last.get(key)
+        if last is None:
+            if len(self.last) < MAX_TRACKED_KEYS:
+                self.last[key] = seq
+            return
+        if seq > last + 1:
+            self.node.lost[self.topic.name] += seq - last - 1
+        elif seq <= last:
+            self.node.out_of_order[self.topic.name] += 1
+            return
+        self.last[key] = seq
 
 
 class Node:
@@ -40,7 +75,12 @@ class Node:
         self.inline = inline
         self.stamp_ns = 0
         self.dropped: Counter[tuple[str, str]] = Counter()
+        self.lost: Counter[str] = Counter()           # by topic: numbers skipped on a key
+        self.out_of_order: Counter[str] = Counter()   # by topic: a number not above the last
         self._seq: dict[str, int] = {}
+        self._guarded: list[str] = []
+        self._own: dict[str, deque[int]] = {}   # key -> hashes of recent own payloads
+        self._is_own: dict[str, bool] = {}
         self._inbox: queue.SimpleQueue[tuple[Callable[..., None], tuple[Any, ...]]] = (
             queue.SimpleQueue()
         )
@@ -56,7 +96,10 @@ class Node:
         header.stamp_ns = self.stamp_ns
         header.src = self.src
         header.seq = seq
-        self.transport.publish(key, msg.SerializeToString())
+        payload = msg.SerializeToString()
+        if self._own_key(key):
+            self._own.setdefault(key, deque(maxlen=OWN_REMEMBERED)).append(hash(payload))
+        self.transport.publish(key, payload)
 
     # -- receiving ----------------------------------------------------------
     def _dispatch(self, fn: Callable[..., None], *args: Any) -> None:
@@ -70,6 +113,7 @@ class Node:
 
         ``keyexpr`` narrows the subscription (default: every module's key).
         """
+        sequence = _Sequence(self, topic)
 
         def on_sample(key: str, payload: bytes) -> None:
             try:
@@ -77,14 +121,60 @@ class Node:
             except MalformedMessage as err:
                 self.drop(err.topic, err.reason, key)
                 return
-            sender = topic.sender_of(key)
-            if sender is not None and sender != msg.header.src:
-                self.drop(topic.name, f"forged sender: the header says {msg.header.src}, "
-                          f"the key {sender}", key)
+            problem = self._key_problem(topic, key, msg)
+            if problem:
+                self.drop(topic.name, problem, key)
                 return
+            if self.transport.verbatim(key):
+                if self._own_key(key) and not self._sent(key, payload):
+                    return      # counted by the guard (guard_own)
+                sequence.see(key, msg.header.seq)
             self._dispatch(handler, msg, key)
 
         return self.transport.subscribe(keyexpr or topic.keyexpr(self.robot), on_sample)
+
+    @staticmethod
+    def _key_problem(topic: Topic, key: str, msg: Message) -> str | None:
+        """Whether ``key`` and the message agree on who sent it and whom it is for."""
+        fields = topic.fields(key)
+        if topic.sender is not None:
+            sender = fields.get(topic.sender, "")
+            if not sender.isdigit():
+                return f"malformed key: no sender module in {key}"
+            if int(sender) != msg.header.src:
+                return f"forged sender: the header says {msg.header.src}, the key {sender}"
+        target = fields.get("module")
+        if (target is not None and topic.sender != "module"
+                and "target_module" in msg.DESCRIPTOR.fields_by_name
+                and target != str(msg.target_module)):
+            return f"misaddressed: the key names module {target}, the message {msg.target_module}"
+        return None
+
+    def guard_own(self, *keyexprs: str) -> None:
+        """Watch the keys only this node sends on: count what arrives there that it did not
+        send (``(topic, "impersonated")``); its own subscriptions never see such a message."""
+        self._guarded.extend(keyexprs)
+        self._is_own.clear()
+        for keyexpr in keyexprs:
+            self.transport.subscribe(keyexpr, self._on_own)
+
+    def _own_key(self, key: str) -> bool:
+        own = self._is_own.get(key)
+        if own is None:
+            own = any(keyexpr_matches(k, key) for k in self._guarded)
+            if len(self._is_own) < MAX_TRACKED_KEYS:
+                self._is_own[key] = own
+        return own
+
+    def _sent(self, key: str, payload: bytes) -> bool:
+        return hash(payload) in self._own.get(key, ())
+
+    def _on_own(self, key: str, payload: bytes) -> None:
+        if not self.transport.verbatim(key) or self._sent(key, payload):
+            return
+        topic = topic_of_key(key)
+        self.drop(topic.name if topic else "unknown", f"impersonated: a message on {key}, "
+                  f"this node's own key, that it did not send", key)
 
     def subscribe_raw(self, keyexpr: str, handler: SampleCallback) -> Handle:
         """Deliver undecoded samples (the recorder needs the exact bytes)."""
@@ -98,7 +188,7 @@ class Node:
 
     def drop(self, topic: str, reason: str, key: str = "") -> None:
         """Count a malformed or refused message; log the first of each kind."""
-        kind = reason.split(" ", 1)[0] if reason else "?"
+        kind = reason.split(" ", 1)[0].rstrip(":") if reason else "?"
         self.dropped[(topic, kind)] += 1
         if self.dropped[(topic, kind)] == 1:
             log.warning("%s: dropped %s message%s: %s (further ones are counted, not logged)",

@@ -19,6 +19,8 @@ from google.protobuf.message import Message
 from bus.catalogue import Topic
 from bus.node import Node
 
+FUTURE_NS = 1_000_000_000   # lockstep: a message stamped this far past now is not a peer's
+
 
 class RobotBusPort:
     """A module's port on the robot bus (see the module doc)."""
@@ -45,13 +47,23 @@ class RobotBusPort:
             self._pending.append((h.stamp_ns, h.src, h.seq, topic, msg))
 
     def receive(self, now_ns: int) -> list[tuple[Topic, Message]]:
-        """Messages for this tick, in a deterministic order."""
+        """Messages for this tick, in a deterministic order.
+
+        In lockstep every sender is within a tick of this one, so a message
+        stamped more than :data:`FUTURE_NS` ahead is forged or broken: it
+        would wait here for ever (a flood of them, grow without bound).
+        """
+        future: list[tuple[int, int, int, Topic, Message]] = []
         with self._lock:
             if self.lockstep:
                 ready = [p for p in self._pending if p[0] < now_ns]
-                self._pending = [p for p in self._pending if p[0] >= now_ns]
+                future = [p for p in self._pending if p[0] > now_ns + FUTURE_NS]
+                self._pending = [p for p in self._pending if now_ns <= p[0] <= now_ns + FUTURE_NS]
             else:
                 ready, self._pending = self._pending, []
+        for stamp, src, _, topic, _ in future:
+            self.refuse(topic, f"future stamp {stamp / 1e9:.3f} s from module {src} at "
+                        f"{now_ns / 1e9:.3f} s")
         ready.sort(key=lambda p: (p[0], p[1], p[3].name, p[2]))
         return [(p[3], p[4]) for p in ready]
 

@@ -42,6 +42,7 @@ log = logging.getLogger("polybot.recorder")
 
 RAW_ENCODING = "application/octet-stream"
 METADATA_NAME = "polybot"
+MAX_UNKNOWN_KEYS = 256   # keys outside the catalogue that get a channel; later ones are counted
 LOG_DESCRIPTION = "logs/recorder-description.json"
 """Where a run folder keeps the recorder's ``--describe`` file."""
 
@@ -99,7 +100,9 @@ class McapLog:
         plate = float(meta.get("plate_m", "0") or 0)
         self._scene = SceneDeriver(robot, plate, self.offset_ns) if plate > 0 else None
         self._lock = threading.Lock()
-        self.malformed = 0
+        # What arrived malformed (kept in the log as sent: it is evidence), by topic and reason.
+        self.malformed: Counter[tuple[str, str]] = Counter()
+        self._unknown: set[str] = set()    # keys outside the catalogue given a channel
 
     @property
     def counts(self) -> Counter[str]:
@@ -117,14 +120,20 @@ class McapLog:
         """Log one message at its header stamp (0 when it cannot be decoded)."""
         topic = topic_of_key(key)
         if topic is None:
+            with self._lock:
+                if key not in self._unknown and len(self._unknown) >= MAX_UNKNOWN_KEYS:
+                    self.malformed[("unknown", "unlogged")] += 1   # a flood of new keys
+                    return
+                self._unknown.add(key)
             self._writer.write(key, self.offset_ns, payload, RAW_ENCODING)
             return
         stamp, msg = 0, None
         try:
             msg = decode(topic, payload)
             stamp = msg.header.stamp_ns
-        except MalformedMessage:
-            self.malformed += 1  # kept in the log as sent: it is evidence
+        except MalformedMessage as err:
+            with self._lock:
+                self.malformed[(err.topic, err.reason.split(" ", 1)[0])] += 1
         schema = SchemaRef(topic.schema_name, "protobuf", self._polybot.data)
         self._writer.write(key, stamp + self.offset_ns, payload, "protobuf", schema,
                            {"plane": topic.plane.value, "topic": topic.name})
@@ -181,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
     from bus.can.clock import FollowingClock
     from bus.catalogue import TRUTH
     from bus.child import (add_zenoh_args, exit_on_signals, open_child_transport, watch_parent,
-                              write_can_report)
+                           write_bus_report, write_can_report)
 
     parser = argparse.ArgumentParser(prog="polybot-recorder", description=main.__doc__)
     parser.add_argument("--robot", required=True)
@@ -215,6 +224,7 @@ def main(argv: list[str] | None = None) -> int:
         node.close()       # no more callbacks after this
         recorder.close()
         write_can_report(transport, args)
+        write_bus_report(node, args, recorder.log.malformed)
     total = sum(recorder.log.counts.values())
     log.info("wrote %d messages on %d channels to %s (%d arrived after the reorder window)",
              total, len(recorder.log.counts), args.out, recorder.log.late)

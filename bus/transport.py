@@ -122,6 +122,15 @@ class Transport(ABC):
     def close(self) -> None:
         """Undeclare everything and release the transport. Idempotent."""
 
+    def verbatim(self, key: str) -> bool:
+        """Whether publications on ``key`` arrive byte for byte as sent, with their sender's
+        numbering: receivers then check sequence numbers and recognise their own messages.
+
+        A framed robot bus (CAN) rebuilds each message from its frames (the
+        sequence number shortened or absent), so it is not.
+        """
+        return True
+
     def frames_sent(self) -> int:
         """Frames this participant put on a framed robot bus (CAN) so far; 0 if none frames it.
 

@@ -34,14 +34,17 @@ class Elector:
     """One module's view of the live modules and the current term."""
 
     def __init__(self, configured: Iterable[int]) -> None:
-        self.live = set(configured)
+        self.configured = frozenset(configured)
+        self.live = set(self.configured)
         self.term = elect(self.live)
         self.elections = 1
         self._changes: list[tuple[int, bool]] = []
 
     def token(self, module: int, alive: bool) -> None:
-        """A module's liveliness token appeared or went (applied at the next tick)."""
-        self._changes.append((module, alive))
+        """A module's liveliness token appeared or went (applied at the next tick); a token
+        of a module the robot was not flashed with is nobody's and changes nothing."""
+        if module in self.configured:
+            self._changes.append((module, alive))
 
     def tick(self) -> Election | None:
         """Apply liveliness changes; return the new term if the coordinator went away."""

@@ -24,6 +24,7 @@ from typing import Protocol
 from bus.can.settings import CanSettings
 from bus.errors import PolybotError, RunError
 from bus.node import Node
+from bus.report import BusReport, bus_summary, report_path
 from bus.transport import Transport, open_transport
 from bus.zenoh_config import ZenohSettings
 from deploy import processes
@@ -42,6 +43,7 @@ POLL_S = 0.05
 class Supervised(Protocol):
     """A process of the run, here (``processes.Child``) or on another host (``RemoteChild``)."""
 
+    spec: processes.ProcessSpec
     role: str
     module_id: int | None
     host: str
@@ -87,6 +89,20 @@ def _can_summary(summary: dict, plan: object, bus: CanSettings, transport: Trans
         seen = transport.can.report(int(summary["sim_time_s"] * 1e9))
     if seen is not None:
         summary["can"] = can_summary(plan, bus, seen, reports, summary["sim_time_s"])
+
+
+def _bus_summary(children: list[Supervised], supervisor: Node, out_dir: Path) -> dict:
+    """``summary.json``'s ``bus``: what every process dropped and missed (bus/report.py)."""
+    reports, unreported = [BusReport.of(supervisor)], []
+    for c in children:
+        if c.role not in processes.REPORTING:
+            continue
+        report = BusReport.read(report_path(out_dir / "logs", c.spec.name))
+        if report is None:
+            unreported.append(c.label)
+        else:
+            reports.append(report)
+    return bus_summary(reports, unreported)
 
 
 def _ended(c: Supervised) -> str:
@@ -272,6 +288,7 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
     summary = build_summary(scenario, "zenoh" if can is None or can_modules else "can", mode,
                             wall, supervisor, evaluation, infos)
     summary["router"] = hub.local
+    summary["bus"] = _bus_summary(children, node, out_dir)
     if plan is not None and bus is not None:
         _can_summary(summary, plan, bus, node.transport, out_dir, can_modules)
     if manifest is not None:

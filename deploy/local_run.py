@@ -17,6 +17,7 @@ from pathlib import Path
 from bus.can.settings import CanSettings
 from bus.node import Node
 from bus.recorder import RecorderRuntime
+from bus.report import BusReport, bus_summary
 from bus.transport import Transport, open_transport
 from deploy.flash import module_configs
 from deploy.log_meta import describe_run
@@ -103,6 +104,9 @@ def run_local(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
                  [ProcessInfo("module", m.module_id, pid) for m in modules] +
                  ([ProcessInfo("recorder", None, pid)] if record else []))
     summary = build_summary(scenario, "local", mode, wall, supervisor, evaluation, processes)
+    summary["bus"] = bus_summary(
+        BusReport.of(n, recorder.log.malformed if recorder is not None and n is recorder.node
+                     else None) for n in nodes)
     if plan is not None:
         from deploy.can_run import can_summary
 

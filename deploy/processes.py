@@ -20,9 +20,11 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 from bus.errors import PolybotError
+from bus.report import report_path
 from bus.zenoh_config import ZenohSettings
 
 ROLES = ("recorder", "module", "physics", "can-server", "bridge")
+REPORTING = ("recorder", "module", "physics")   # leave a bus report at exit (bus/report.py)
 MODES = ("lockstep", "realtime")
 TERM_S = 1.0    # after SIGTERM, before SIGKILL
 
@@ -83,6 +85,9 @@ class ProcessSpec:
         """``python -m`` arguments, without the Zenoh ones."""
         can = (["--robot-bus", "can", "--can-report", str(run_dir / "can" / f"{self.name}.json"),
                 *self.robot_bus] if self.robot_bus else [])
+        report = (["--bus-report", str(report_path(run_dir / "logs", self.name))]
+                  if self.role in REPORTING else [])
+        can += report
         if self.role == "recorder":
             from bus.recorder import LOG_DESCRIPTION
 
@@ -103,7 +108,7 @@ class ProcessSpec:
             args += ["--stream", self.stream]
         args += ["--mode", self.mode, "--expect-supervisor"]
         args += ["--can-ticks"] if self.can_ticks else []
-        return args + (["--expect-recorder"] if self.expect_recorder else [])
+        return args + (["--expect-recorder"] if self.expect_recorder else []) + report
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)

@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import math
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from bus.catalogue import (ELECTION, FACE_CONTACT, JOINT_COMMAND, MISSION, PHASE, SIM_CONTROL,
-                           SIM_STATUS, TOPOLOGY, TRUTH, liveliness_key)
+                           SIM_STATUS, TOPOLOGY, TRUTH, Topic, liveliness_key)
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
 from bus.reasons import PHASES as PHASE_NAMES
@@ -25,6 +26,7 @@ from coordinator.topology import Contact, Topology
 from deploy import judge
 from deploy.judge import Check, DockState
 from deploy.progress import Progress
+from deploy.terms import TermBook
 from physics.model import frame_pose
 from physics.parts.geometry import matrix_from_quat
 from physics.parts.mating import PlatePose, face_offset, mated_pose, mating_error
@@ -64,27 +66,58 @@ class Supervisor:
         self.status: pb.SimStatus | None = None
         self.last_truth: pb.Truth | None = None
         self.stop_requested = False
-        self.terms: dict[int, int] = {}     # epoch -> leader, as announced on the bus
+        self.book = TermBook(scenario.module_ids)   # the coordinator's terms, and the fence
         self.finished = threading.Event()
         self._lock = threading.Lock()
-        node.subscribe(MISSION, self._on_mission)
-        node.subscribe(ELECTION, lambda m, k: self.terms.setdefault(m.epoch, m.leader))
+        node.guard_own(SIM_CONTROL.key(scenario.robot))
+        node.subscribe(MISSION, self._fenced(MISSION, self._on_mission))
+        node.subscribe(ELECTION, self._on_election)
         self.phases: list[dict[str, Any]] = []
         self.phase_states: dict[int, DockState] = {}   # phase index -> the truth at its end
         self.commanded: dict[int, float] = {}
-        node.subscribe(PHASE, self._on_phase)
-        node.subscribe(JOINT_COMMAND, lambda m, k: self.commanded.__setitem__(
-            m.target_module, math.degrees(m.angle_rad)))
+        node.subscribe(PHASE, self._fenced(PHASE, self._on_phase))
+        node.subscribe(JOINT_COMMAND, self._fenced(JOINT_COMMAND, lambda m, k: self.commanded
+                                                   .__setitem__(m.target_module,
+                                                                math.degrees(m.angle_rad))))
         # What the robot reports of its own topology (G3 face-to-face IR).
         self.topology = Topology(scenario.module_ids)
-        node.subscribe(FACE_CONTACT, lambda m, k: self.topology.report(Contact(
-            (m.header.src, m.face), (m.peer_module, m.peer_face), m.orientation)))
+        node.subscribe(FACE_CONTACT, self._on_contact)
         # What the coordinator says it joined and released (G2 has no face contacts).
         self.changes: list[pb.TopologyChange] = []
-        node.subscribe(TOPOLOGY, lambda m, k: self.changes.append(m))
+        node.subscribe(TOPOLOGY, self._fenced(TOPOLOGY, lambda m, k: self.changes.append(m)))
         node.subscribe(SIM_STATUS, self._on_status)
         node.subscribe(TRUTH, self._on_truth)
         self.token = node.token(liveliness_key(scenario.robot, "supervisor", 0))
+
+    @property
+    def terms(self) -> dict[int, int]:
+        """Epoch -> leader of every term announced on the bus."""
+        return self.book.announced
+
+    def _fenced(self, topic: Topic, handler: Callable[[Any, str], None]
+                ) -> Callable[[Any, str], None]:
+        """``handler`` for what the newest term's coordinator sent; the rest is counted."""
+        def fenced(msg: Any, key: str) -> None:
+            problem = self.book.fence(topic, msg)
+            if problem:
+                self.node.drop(topic.name, problem, key)
+            else:
+                handler(msg, key)
+
+        return fenced
+
+    def _on_election(self, msg: pb.Election, key: str) -> None:
+        problem = self.book.election(msg)
+        if problem:
+            self.node.drop(ELECTION.name, problem, key)
+
+    def _on_contact(self, m: pb.FaceContact, key: str) -> None:
+        if m.header.src not in self.book.modules or m.peer_module not in self.book.modules:
+            self.node.drop(FACE_CONTACT.name, f"unknown module in a contact of module "
+                           f"{m.header.src} with {m.peer_module}", key)
+            return
+        self.topology.report(Contact((m.header.src, m.face), (m.peer_module, m.peer_face),
+                                     m.orientation))
 
     def _on_mission(self, msg: pb.MissionStatus, key: str) -> None:
         with self._lock:

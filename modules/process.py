@@ -14,7 +14,7 @@ from bus.catalogue import SENSE, liveliness_key
 from bus.errors import PolybotError
 from bus.can.clock import FollowingClock
 from bus.child import (add_zenoh_args, exit_on_signals, open_child_transport, watch_parent,
-                       write_can_report)
+                       write_bus_report, write_can_report)
 from bus.node import Node
 from bus.flash import ModuleConfig
 from modules.runtime import ModuleRuntime
@@ -58,6 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         node.close()
         write_can_report(transport, args)
+        write_bus_report(node, args)
     accepted = dict(runtime.firmware.accepted) if runtime else {}
     logging.getLogger("polybot.module").info(
         "module %d (pid %d) done after %d ticks; joint commands accepted by sender: %s; "

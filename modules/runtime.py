@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import logging
 
+from google.protobuf.message import Message
+
 from bus.catalogue import (COORDINATOR_DEBUG, ELECTION, JOINT_COMMAND, LATCH_COMMAND,
-                           LIVELINESS_SEEN, SENSE, SIM_STATUS, SLOT_ASSIGN, SLOT_SYNC,
-                           liveliness_key)
+                           LIVELINESS_SEEN, PHASE, SENSE, SIM_STATUS, SLOT_ASSIGN, SLOT_SYNC,
+                           TOPOLOGY, Topic, liveliness_key, sender_keyexprs)
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
 from coordinator.debug import DebugChannel
@@ -17,6 +19,7 @@ from bus.flash import ModuleConfig
 from modules.emulated import EmulatedSegment
 from modules.firmware import SegmentFirmware
 from modules.face_talk import FaceTalk
+from modules.fencing import election_problem, report_problem
 from modules.ir import IrDriver
 from modules.latch_driver import LatchDriver
 from bus.port import RobotBusPort
@@ -42,6 +45,7 @@ class ModuleRuntime:
         self.elector = Elector(fw.robot_module_ids)
         self.memory = BusMemory()
         self.coordinator: CoordinatorRole | None = None
+        self.terms: dict[int, int] = {}     # every term this module took part in -> its leader
         self._announce = False
         self._take_role(self.elector.term)
         self.finished = False
@@ -54,6 +58,7 @@ class ModuleRuntime:
         node.watch(liveliness_key(fw.robot, "module", "*"), self._on_token)
         node.subscribe(SIM_STATUS, self._on_status)
         node.subscribe(SENSE, self._on_sense, SENSE.key(fw.robot, module=fw.module_id))
+        node.guard_own(*sender_keyexprs(fw.robot, fw.module_id))
         # Declared last: whoever sees the token can count on the subscriptions.
         self.token = node.token(liveliness_key(fw.robot, "module", fw.module_id))
 
@@ -63,8 +68,13 @@ class ModuleRuntime:
         self.ir.receive(self.hw.ir.levels())
         messages = self.port.receive(sense.header.stamp_ns)
         for topic, msg in messages:
-            if topic is ELECTION and self.elector.observe(Election(msg.leader, msg.epoch)):
-                self._take_role(self.elector.term)
+            if topic is ELECTION:
+                term = self.elector.term
+                problem = election_problem(msg, term.epoch, term.leader, self.elector.configured)
+                if problem:
+                    self.port.refuse(ELECTION, problem)
+                elif self.elector.observe(Election(msg.leader, msg.epoch)):
+                    self._take_role(self.elector.term)
             elif topic is SLOT_ASSIGN or topic is SLOT_SYNC:
                 self.ir.handle(topic, msg, self.port.rx_local_ns(msg))
         before = set(self.elector.live)
@@ -74,7 +84,7 @@ class ModuleRuntime:
                 module_id=module, alive=module in self.elector.live), src=self.module_id)
         if new_term is not None:
             self._take_role(new_term)
-        self.memory.observe(messages)
+        self.memory.observe(self._reports_of_leaders(messages))
         self.firmware.tick(messages)
         now = self.hw.clock.now()
         for topic, msg in messages:
@@ -92,6 +102,19 @@ class ModuleRuntime:
         self.hw.flush()
         self.ticks += 1
 
+    def _reports_of_leaders(self, messages: list[tuple[Topic, Message]]
+                            ) -> list[tuple[Topic, Message]]:
+        """What the memory may keep: a phase or topology report only from its term's leader."""
+        kept = []
+        for topic, msg in messages:
+            if topic is PHASE or topic is TOPOLOGY:
+                problem = report_problem(msg, self.terms)
+                if problem:
+                    self.port.refuse(topic, problem)
+                    continue
+            kept.append((topic, msg))
+        return kept
+
     def _on_token(self, key: str, alive: bool) -> None:
         ident = key.rsplit("/", 1)[-1]
         if ident.isdigit():
@@ -99,6 +122,7 @@ class ModuleRuntime:
 
     def _take_role(self, term: Election) -> None:
         """Fence older terms everywhere; become (or stop being) the coordinator."""
+        self.terms[term.epoch] = term.leader
         if term.epoch > self.firmware.epoch and term.epoch > 1:
             self.firmware.hold()        # a new coordinator: stop moving first
         for part in (self.firmware, self.ir, self.latches):

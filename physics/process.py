@@ -10,7 +10,7 @@ import sys
 from bus.catalogue import liveliness_key
 from bus.errors import PolybotError
 from bus.node import Node
-from bus.child import add_zenoh_args, open_child_transport, watch_parent
+from bus.child import add_zenoh_args, open_child_transport, watch_parent, write_bus_report
 from physics.scenario import load_scenario
 from physics.trial import STREAMS, trial_scenario
 from physics.server import MODES, PhysicsServer
@@ -59,6 +59,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     finally:
         node.close()
+        write_bus_report(node, args)
     return 0
 
 

@@ -105,6 +105,9 @@ class PhysicsServer:
         self.on_tick: Callable[[int], None] | None = None
         self.abort = threading.Event()   # set from a signal handler: stop at the next tick
 
+        robot = scenario.robot
+        node.guard_own(SENSE.keyexpr(robot), TRUTH.key(robot), SIM_STATUS.key(robot),
+                       CAN_TICK.key(robot))
         node.subscribe(DRIVE, self._on_drive)
         node.subscribe(SIM_CONTROL, self._on_control)
         node.watch(liveliness_key(scenario.robot, "*", "*"), self._on_token)

@@ -40,10 +40,22 @@ JOINT_SPEED = 10.0                     # rad/s, well above any commanded speed
 FINEST_ENCODER_RAD = 2 * math.pi / 8192  # G3's encoder: CAN must not lose resolution
 
 
+# Integer fields the catalogue bounds (plate faces, quarter turns, slots, IR sets), and
+# their valid non-default values.
+VALID = {"face": 1, "face_a": 1, "face_b": 1, "peer_face": 1, "orientation": 3,
+         "n_detectors": 2, "slot": 1, "n_slots": 2, "action": 2}
+
+
 def _fill(msg: Message, salt: int = 0) -> Message:
     """Give every non-header field a non-default value valid for the catalogue's checks."""
     for i, f in enumerate(msg.DESCRIPTOR.fields):
         if f.name == "header":
+            continue
+        if f.name in VALID and not f.is_repeated and msg.DESCRIPTOR.name != "Sense":
+            setattr(msg, f.name, VALID[f.name])
+            continue
+        if msg.DESCRIPTOR.name == "IrSampleSet" and f.name == "values":
+            getattr(msg, f.name).extend(range(3 + salt, 11 + salt))   # 4 emitters x 2 detectors
             continue
         n = i + salt
         if f.message_type is not None:

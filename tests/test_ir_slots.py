@@ -15,7 +15,6 @@ import pytest
 from bus.catalogue import IR_SAMPLES, SLOT_ASSIGN, SLOT_SYNC
 from bus.proto import polybot_pb2 as pb
 from deploy.flash import module_configs
-from bus.node import Node
 from modules.runtime import ModuleRuntime
 from physics.scenario import parse_scenario
 from physics.server import PhysicsServer
@@ -43,8 +42,9 @@ def run_slots(seed: int, duration_s: float, sync_every_s: float | None):
     sc = facing_g3(seed, duration_s)
     sets: list[pb.IrSampleSet] = []
     with local_nodes(4, "ir") as nodes:
-        # The test plays the coordinator's part, with the coordinator's (module 1's) identity.
-        driver = Node(nodes[3].transport, "ir", 1, name="test coordinator")
+        # The test plays the coordinator's part on the coordinator's (module 1's) own node:
+        # another node sending in module 1's name would be refused by module 1 as an impostor.
+        driver = nodes[1]
         driver.subscribe(IR_SAMPLES, lambda m, k: sets.append(m))
         for config in module_configs(sc):
             ModuleRuntime(nodes[config.firmware.module_id], config)

@@ -41,6 +41,9 @@ class FakeNode:
     def token(self, key: str) -> None:
         pass
 
+    def guard_own(self, *keyexprs: str) -> None:
+        pass
+
 
 def _plate(module: int, face: int, t: np.ndarray) -> pb.PlatePose:
     q = quat_from_matrix(t[:3, :3])

@@ -52,8 +52,9 @@ class Rig:
         self.sc = press_scenario(generation, duration_s)
         channel = uuid.uuid4().hex
         self.nodes = [Node(open_transport("local", channel=channel), "press", i) for i in range(6)]
-        # The test plays the coordinator, with the coordinator's (module 1's) identity.
-        self.driver = Node(self.nodes[5].transport, "press", 1, name="test coordinator")
+        # The test plays the coordinator on the coordinator's (module 1's) own node: another
+        # node sending in module 1's name would be refused by module 1 as an impostor.
+        self.driver = self.nodes[1]
         self.modules = [ModuleRuntime(self.nodes[c.firmware.module_id], c)
                         for c in module_configs(self.sc)]
         self.server = PhysicsServer(self.nodes[0], self.sc, "lockstep")

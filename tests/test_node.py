@@ -71,7 +71,7 @@ class TestNode:
 
         assert node.dropped == {("joint_state", "undecodable"): 3,
                                 ("joint_state", "schema"): 3,
-                                ("joint_state", "angle_rad"): 3}
+                                ("joint_state", "non-finite"): 3}
         assert len([r for r in caplog.records if r.name == "polybot.bus"]) == 3
         assert got == []
 
@@ -388,7 +388,7 @@ class TestSegmentFirmware:
         assert rig.fw.accepted == {1: 1}
 
     def test_refuses_a_command_from_a_module_that_does_not_coordinate(self, rig):
-        rig.fw.leader = 1
+        rig.fw.epoch, rig.fw.leader = 1, 1     # term 1, coordinated by module 1
         usurper = Node(rig.node.transport, ROBOT, src=3, name="usurper")
         usurper.publish(JOINT_COMMAND, pb.JointCommand(target_module=MODULE, epoch=1,
                                                        angle_rad=0.4), module=MODULE)

@@ -122,6 +122,9 @@ class CanTransport(Transport):
             self.counters["frames_sent"] += 1
             self._accept(frame.arbitration_id, frame.data, frame.fd, rx=False)
 
+    def verbatim(self, key: str) -> bool:
+        return False    # each message is rebuilt from its frames
+
     def frames_sent(self) -> int:
         return self._sent
 

@@ -73,6 +73,9 @@ class RobotBusOnCan(Transport):
     def watch_tokens(self, keyexpr: str, callback: TokenCallback) -> Handle:
         return self.inner.watch_tokens(keyexpr, callback)
 
+    def verbatim(self, key: str) -> bool:
+        return not self._on_can(key) and self.inner.verbatim(key)
+
     def frames_sent(self) -> int:
         return self.can.frames_sent()
 

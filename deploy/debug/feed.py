@@ -66,6 +66,11 @@ class RecordedTransport(Transport):
             return
         self.feed(key, payload)
 
+    def verbatim(self, key: str) -> bool:
+        """A framed log's robot bus was rebuilt from frames, and its own messages are fed."""
+        topic = topic_of_key(key)
+        return not (self.framed and topic is not None and topic.can is not None)
+
     def frames_sent(self) -> int:
         """CAN frames the robot-bus messages sent so far took (``Drive.bus_frames`` counts them)."""
         return self._frames

@@ -25,7 +25,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from bus.catalogue import DRIVE, SENSE, SIM_CONTROL, SIM_STATUS, TOPICS, TRUTH, Plane, robot_prefix
+from bus.catalogue import (DRIVE, SENSE, SIM_CONTROL, SIM_STATUS, TRUTH, robot_prefix,
+                           sender_keyexprs)
 from deploy.hosts.certs import ROLE_IDENTITIES, host_identity
 from deploy.hosts.placement import Placement
 
@@ -73,9 +74,7 @@ def role_rights(identity: str, robot: str) -> Rights:
     rights = Rights()
     if identity.startswith("module-"):
         k = int(identity.removeprefix("module-"))
-        rights.publish(*[t.keyexpr(robot, src=k) for t in TOPICS
-                         if t.plane in (Plane.BUS, Plane.DEBUG)],
-                       DRIVE.key(robot, module=k))
+        rights.publish(*sender_keyexprs(robot, k))
         rights.hear(f"{r}/bus/**", SENSE.key(robot, module=k), SIM_STATUS.key(robot))
         rights.live(f"{r}/live/module/{k}", robot)
     elif identity == "physics":

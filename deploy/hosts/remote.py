@@ -19,7 +19,9 @@ from pathlib import Path
 from typing import Any
 
 from bus.errors import PolybotError
+from bus.report import report_path
 from bus.zenoh_config import LOOPBACK, TlsFiles, ZenohSettings, free_port
+from deploy import processes
 from deploy.hosts import certs as certs_mod
 from deploy.hosts import protocol as proto
 from deploy.hosts.access import agent_key, hub_access_control
@@ -168,6 +170,13 @@ class RemoteHost:
             path.write_bytes(data)
         for c in self.children:
             c.log_path = out_dir / f"logs/{c.spec.name}.log"
+            if c.role in processes.REPORTING:   # a killed process leaves none: not a failure
+                rel = str(report_path(Path("logs"), c.spec.name))
+                try:
+                    data = self.call("fetch", proto.FetchRequest(self.run_id, rel), timeout=10.0)
+                except AgentError:
+                    continue
+                (out_dir / rel).write_bytes(data)
         return failed
 
 
