@@ -30,6 +30,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum
 
+from google.protobuf.descriptor import Descriptor, FieldDescriptor
 from google.protobuf.message import DecodeError, Message
 
 from bus.errors import MalformedMessage
@@ -240,6 +241,39 @@ def _sense_sane(msg: Message) -> str | None:
         return "out-of-range period_ns 0"
     if not (math.isfinite(msg.clock_offset_s) and math.isfinite(msg.clock_rate)):
         return f"non-finite clock ({msg.clock_offset_s}, {msg.clock_rate})"
+    return None
+
+
+_FLOATS = (FieldDescriptor.CPPTYPE_FLOAT, FieldDescriptor.CPPTYPE_DOUBLE)
+
+
+@functools.lru_cache(maxsize=None)
+def _float_paths(descriptor: Descriptor) -> tuple[tuple[tuple[str, bool], ...],
+                                                  tuple[tuple[str, bool], ...]]:
+    """A message type's float fields, and its message fields that hold floats somewhere."""
+    floats, nested = [], []
+    for f in descriptor.fields:
+        if f.cpp_type in _FLOATS:
+            floats.append((f.name, f.is_repeated))
+        elif f.cpp_type == FieldDescriptor.CPPTYPE_MESSAGE and any(_float_paths(f.message_type)):
+            nested.append((f.name, f.is_repeated))
+    return tuple(floats), tuple(nested)
+
+
+def all_finite(msg: Message) -> str | None:
+    """Every float anywhere in the message finite: no NaN or infinity reaches a receiver."""
+    floats, nested = _float_paths(msg.DESCRIPTOR)
+    for name, repeated in floats:
+        value = getattr(msg, name)
+        for v in (value if repeated else (value,)):
+            if not math.isfinite(v):
+                return f"non-finite {msg.DESCRIPTOR.name}.{name} ({v})"
+    for name, repeated in nested:
+        value = getattr(msg, name)
+        for sub in (value if repeated else (value,)):
+            problem = all_finite(sub)
+            if problem:
+                return problem
     return None
 
 
@@ -456,8 +490,8 @@ def decode(topic: Topic, payload: bytes) -> Message:
     """Parse and check a payload; raise :class:`MalformedMessage` with the reason.
 
     The checks: its size, that it parses, its schema version, enum fields
-    the schema defines, and the topic's own check (finite values, faces and
-    turns in range, consistent counts).
+    the schema defines, the topic's own check (faces and turns in range,
+    consistent counts, angles within a turn), and every number finite.
     """
     limit = MAX_BYTES.get(topic.plane.value, MAX_OTHER_BYTES)
     if len(payload) > limit:
@@ -475,6 +509,8 @@ def decode(topic: Topic, payload: bytes) -> Message:
     problem = defined_enums(msg)
     if problem is None and topic.validate is not None:
         problem = topic.validate(msg)
+    if problem is None:
+        problem = all_finite(msg)
     if problem:
         raise MalformedMessage(topic.name, problem)
     return msg
