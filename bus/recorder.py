@@ -26,12 +26,12 @@ from pathlib import Path
 
 from google.protobuf.message import Message
 
-from bus.catalogue import (SCHEMA_VERSION, SIM_STATUS, decode, file_descriptor_set,
-                           liveliness_key, topic_of_key)
+from bus.catalogue import (SCHEMA_VERSION, SENSE, SIM_STATUS, TRUTH, decode,
+                           file_descriptor_set, liveliness_key, topic_of_key)
 from bus.errors import LogError, MalformedMessage, PolybotError
 from bus.log.reader import ChannelInfo, LogInfo, LogReader, open_polybot_log
 from bus.log.scene import SceneDeriver, protobuf_schema
-from bus.log.writer import CHUNK_SIZE, Attachment, LogWriter, SchemaRef
+from bus.log.writer import CHUNK_SIZE, REORDER_WINDOW_NS, Attachment, LogWriter, SchemaRef
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
 
@@ -42,7 +42,10 @@ log = logging.getLogger("polybot.recorder")
 
 RAW_ENCODING = "application/octet-stream"
 METADATA_NAME = "polybot"
-MAX_UNKNOWN_KEYS = 256   # keys outside the catalogue that get a channel; later ones are counted
+MAX_UNKNOWN_KEYS = 256   # raw channels (keys outside the catalogue, malformed); then counted
+MAX_CHANNELS = 8192      # the catalogue's keys: a flood of made-up module ids is counted
+MALFORMED_SUFFIX = "/malformed"
+CLOCKS = (SENSE, TRUTH, SIM_STATUS)   # the physics server's: their stamps are the sim clock
 LOG_DESCRIPTION = "logs/recorder-description.json"
 """Where a run folder keeps the recorder's ``--describe`` file."""
 
@@ -102,7 +105,10 @@ class McapLog:
         self._lock = threading.Lock()
         # What arrived malformed (kept in the log as sent: it is evidence), by topic and reason.
         self.malformed: Counter[tuple[str, str]] = Counter()
-        self._unknown: set[str] = set()    # keys outside the catalogue given a channel
+        self._unknown: set[str] = set()    # raw channels: keys outside the catalogue, malformed
+        self._keys: set[str] = set()       # the catalogue's keys given a channel
+        self._newest = 0
+        self._clock = 0                    # the physics server's newest stamp: its clock
 
     @property
     def counts(self) -> Counter[str]:
@@ -117,27 +123,46 @@ class McapLog:
         return self._writer.closed
 
     def write(self, key: str, payload: bytes) -> None:
-        """Log one message at its header stamp (0 when it cannot be decoded)."""
+        """Log one message at its header stamp.
+
+        A message that fails the catalogue's checks is kept as evidence, on its
+        key's ``/malformed`` channel (raw bytes, no schema, at the newest stamp
+        so far), so that every reader of the key's own channel can decode what it
+        finds there; so is one stamped beyond the reorder window past the
+        physics server's clock (its newest sense, truth or status). Keys outside the catalogue get a raw channel each, up to
+        :data:`MAX_UNKNOWN_KEYS`; a flood of channels is counted, not logged.
+        """
         topic = topic_of_key(key)
         if topic is None:
-            with self._lock:
-                if key not in self._unknown and len(self._unknown) >= MAX_UNKNOWN_KEYS:
-                    self.malformed[("unknown", "unlogged")] += 1   # a flood of new keys
-                    return
-                self._unknown.add(key)
-            self._writer.write(key, self.offset_ns, payload, RAW_ENCODING)
+            self._write_raw(key, payload, ("unknown", "unlogged"))
             return
-        stamp, msg = 0, None
         try:
             msg = decode(topic, payload)
-            stamp = msg.header.stamp_ns
         except MalformedMessage as err:
             with self._lock:
                 self.malformed[(err.topic, err.reason.split(" ", 1)[0])] += 1
+            self._write_raw(key + MALFORMED_SUFFIX, payload, (topic.name, "unlogged"))
+            return
+        stamp = msg.header.stamp_ns
+        if stamp > self._clock + REORDER_WINDOW_NS:
+            # Stamped far past the physics server's clock: forged or broken. Logged at its
+            # own time it would push every later message out of order.
+            with self._lock:
+                self.malformed[(topic.name, "future")] += 1
+            self._write_raw(key + MALFORMED_SUFFIX, payload, (topic.name, "unlogged"))
+            return
+        with self._lock:
+            self._newest = max(self._newest, stamp)
+            if topic in CLOCKS:
+                self._clock = max(self._clock, stamp)
+            if key not in self._keys and len(self._keys) >= MAX_CHANNELS:
+                self.malformed[(topic.name, "unlogged")] += 1
+                return
+            self._keys.add(key)
         schema = SchemaRef(topic.schema_name, "protobuf", self._polybot.data)
         self._writer.write(key, stamp + self.offset_ns, payload, "protobuf", schema,
                            {"plane": topic.plane.value, "topic": topic.name})
-        if msg is not None and self._scene is not None and topic in SceneDeriver.INPUTS:
+        if self._scene is not None and topic in SceneDeriver.INPUTS:
             with self._lock:                    # the deriver keeps state (the mission's)
                 derived = self._scene.derive(topic, msg)
             for dkey, dmsg in derived:
@@ -145,6 +170,15 @@ class McapLog:
                 ref = self._derived.get(cls) or self._derived.setdefault(cls, protobuf_schema(cls))
                 self._writer.write(dkey, stamp + self.offset_ns, dmsg.SerializeToString(),
                                    "protobuf", ref, {"plane": "viz", "derived": "true"})
+
+    def _write_raw(self, key: str, payload: bytes, unlogged: tuple[str, str]) -> None:
+        with self._lock:
+            if key not in self._unknown and len(self._unknown) >= MAX_UNKNOWN_KEYS:
+                self.malformed[unlogged] += 1
+                return
+            self._unknown.add(key)
+            stamp = self._newest
+        self._writer.write(key, stamp + self.offset_ns, payload, RAW_ENCODING)
 
     def close(self) -> None:
         self._writer.close()
@@ -188,7 +222,6 @@ def read_polybot_log(path: str | Path) -> LogReader:
 def main(argv: list[str] | None = None) -> int:
     """``python -m bus.recorder``: the recorder as its own process."""
     from bus.can.clock import FollowingClock
-    from bus.catalogue import TRUTH
     from bus.child import (add_zenoh_args, exit_on_signals, open_child_transport, watch_parent,
                            write_bus_report, write_can_report)
 

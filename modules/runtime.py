@@ -66,7 +66,7 @@ class ModuleRuntime:
         self.node.stamp_ns = sense.header.stamp_ns
         self.hw.load(sense)
         self.ir.receive(self.hw.ir.levels())
-        messages = self.port.receive(sense.header.stamp_ns)
+        messages = self._from_the_robot(self.port.receive(sense.header.stamp_ns))
         for topic, msg in messages:
             if topic is ELECTION:
                 term = self.elector.term
@@ -101,6 +101,18 @@ class ModuleRuntime:
         self._plan_ir(sense.period_ns)
         self.hw.flush()
         self.ticks += 1
+
+    def _from_the_robot(self, messages: list[tuple[Topic, Message]]
+                        ) -> list[tuple[Topic, Message]]:
+        """Robot-bus messages of the robot's own modules; others are counted and dropped."""
+        kept = []
+        for topic, msg in messages:
+            if msg.header.src in self.elector.configured:
+                kept.append((topic, msg))
+            else:
+                self.port.refuse(topic, f"unknown module {msg.header.src} (not a module of "
+                                 "this robot)")
+        return kept
 
     def _reports_of_leaders(self, messages: list[tuple[Topic, Message]]
                             ) -> list[tuple[Topic, Message]]:

@@ -8,7 +8,12 @@ namespace). It prints one JSON line: what it managed to do.
 * ``module``: module 3's real certificate, sending module 5 joint commands (as the
   coordinator, and as itself) and module 5's drive;
 * ``replay``: module 1's certificate (a deposed coordinator's), capturing its own
-  term's commands to module 3 and sending them again once a newer term began.
+  term's commands to module 3 and sending them again once a newer term began;
+* ``rogue``: a hostile publisher (``tests/rogue.py``) for ``--seconds``: garbage on every
+  key; joint and latch commands with old epochs and other modules' ids; fake elections
+  with a lower epoch; fake IR sample sets, topology changes and mission reports; tokens of
+  modules that do not exist. On an open bus (``--connect tcp/...``, no ``--certs``), or
+  with ``--identity NAME``'s certificate, whose puts the router refuses.
 """
 
 from __future__ import annotations
@@ -72,12 +77,29 @@ def _identity(args: argparse.Namespace, name: str) -> TlsFiles:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser()
-    p.add_argument("kind", choices=("nocert", "selfsigned", "module", "replay"))
+    p.add_argument("kind", choices=("nocert", "selfsigned", "module", "replay", "rogue"))
     p.add_argument("--connect", required=True)
-    p.add_argument("--certs", type=Path, required=True)
+    p.add_argument("--certs", type=Path, default=None)
     p.add_argument("--robot", required=True)
     p.add_argument("--seconds", type=float, default=2.0)
+    p.add_argument("--identity", default="recorder", help="rogue: whose certificate to use")
+    p.add_argument("--modules", type=int, default=7, help="rogue: the robot's module count")
     args = p.parse_args(argv)
+    if args.kind == "rogue":
+        from tests.rogue import run_rogue
+
+        tls = _identity(args, args.identity) if args.certs is not None else None
+        t = _try_open(ZenohSettings(mode="client", connect=(args.connect,), tls=tls))
+        report = {"kind": "rogue", "connected": t is not None}
+        if t is not None:
+            try:
+                report.update(run_rogue(t, args.robot, args.modules, args.seconds))
+            finally:
+                t.close()
+        print(json.dumps(report), flush=True)
+        return 0
+    if args.certs is None:
+        p.error(f"{args.kind} needs --certs")
     host_port = args.connect.split("/", 1)[1]
     report: dict[str, object] = {"kind": args.kind, "sent": 0, "heard_truth": 0}
     if args.kind == "nocert":

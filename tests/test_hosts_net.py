@@ -139,10 +139,10 @@ def _finish(proc: subprocess.Popen[str], timeout: float) -> tuple[str, str]:
 
 
 def _intruder(net: HostNet, host: int, kind: str, folder: Path, robot: str,
-              seconds: float = 2.0) -> subprocess.Popen[str]:
+              seconds: float = 2.0, *extra: str) -> subprocess.Popen[str]:
     argv = [sys.executable, "-m", "tests.intruder", kind, "--connect",
             f"tls/{net.address(host)}:{PORT}", "--certs", str(folder / "certs"), "--robot", robot,
-            "--seconds", str(seconds)]
+            "--seconds", str(seconds), *extra]
     return subprocess.Popen(net.run_in(host, argv), cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
 
@@ -186,8 +186,12 @@ def test_the_demo_docks_across_three_hosts_while_intruders_try(
                                  cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                  text=True, start_new_session=True)
     cross = _run(net, manifest, GROW, tmp_path / "three")
+    rogue = None
     try:
         _running(tmp_path / "three")
+        # Issue 16's rogue, with a valid certificate of a role that may publish nothing.
+        rogue = _intruder(net, 2, "rogue", manifest.parent, "grow", 120.0, "--identity",
+                          "recorder")
         intruders = [_intruder(net, 1, "nocert", manifest.parent, "grow"),
                      _intruder(net, 2, "selfsigned", manifest.parent, "grow"),
                      _intruder(net, 1, "module", manifest.parent, "grow", seconds=3.0)]
@@ -196,6 +200,8 @@ def test_the_demo_docks_across_three_hosts_while_intruders_try(
     finally:
         out, err = _finish(cross, 240)
         _finish(reference, 240)
+        if rogue is not None:       # it stops once the run's supervisor has gone
+            reports["rogue"] = _report(rogue, 30)
     assert cross.returncode == 0, out + err
     assert reference.returncode == 0
     summary = json.loads((tmp_path / "three" / "summary.json").read_text())
@@ -225,6 +231,13 @@ def test_the_demo_docks_across_three_hosts_while_intruders_try(
     accepted, dropped = _module_counts(tmp_path / "three" / "logs" / "module-5.log")
     assert accepted == {"1": len(legit)}, "module 5 accepted a command of an intruder"
     assert dropped.get("joint_cmd usurper", 0) + dropped.get("joint_cmd forged", 0) == len(own_key)
+
+    # The router refused every put of the rogue: nothing it sent reached anyone.
+    assert reports["rogue"]["connected"] and sum(reports["rogue"]["sent"].values()) > 500
+    assert not [m for m in read_messages(log) if m[1].endswith("/malformed")]
+    rogue_only = ("undecodable", "schema", "stale", "unannounced", "conflicting",
+                  "misattributed", "unknown", "future", "malformed")
+    assert not {r for r in summary["bus"]["by_reason"] if r in rogue_only}, summary["bus"]
 
     one = read_messages(tmp_path / "one" / "log.mcap")
     three = [m for m in read_messages(log) if "/bus/joint_cmd/3/" not in m[1]]

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from bus.catalogue import JOINT_STATE, SENSE
+from bus.catalogue import SCHEMA_VERSION, JOINT_STATE, SENSE
 from bus.errors import LogError
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
@@ -26,7 +26,8 @@ def record(path: Path, n: int) -> None:
         for i in range(n):
             sender.stamp_ns = i * 20_000_000
             sender.publish(JOINT_STATE, pb.JointState(angle_rad=i * 1e-3), module=3)
-            sender.publish(SENSE, pb.Sense(tick=i, encoder_counts=i), module=3)
+            sender.publish(SENSE, pb.Sense(tick=i, encoder_counts=i, period_ns=20_000_000),
+                           module=3)
         sender.transport.publish("polybot/rec/bus/joint_state/3", b"\xffnot protobuf")
     finally:
         sender.close()
@@ -40,9 +41,12 @@ def test_every_message_is_logged_at_its_sim_stamp(tmp_path: Path) -> None:
     with open(log, "rb") as fh:
         rows = [(c.topic, m.log_time, m.data) for _, c, m in make_reader(fh).iter_messages()]
     joint = [r for r in rows if r[0].endswith("joint_state/3")]
-    assert len(joint) == 501 and len(rows) == 1001
-    assert (b"\xffnot protobuf" in [r[2] for r in joint]), "malformed messages are kept as evidence"
-    good = [r for r in joint if r[2] != b"\xffnot protobuf"]
+    assert len(joint) == 500 and len(rows) == 1001
+    evidence = [r for r in rows if r[0].endswith("joint_state/3/malformed")]
+    assert [r[2] for r in evidence] == [b"\xffnot protobuf"], \
+        "malformed messages are kept as evidence, beside the key's own channel"
+    assert evidence[0][1] == 499 * 20_000_000, "at the newest stamp so far"
+    good = joint
     assert good[10][1] == 10 * 20_000_000
     assert pb.JointState.FromString(good[10][2]).angle_rad == pytest.approx(0.010)
     info = inspect_log(log)
@@ -68,7 +72,9 @@ def test_chunks_are_small_so_a_killed_run_loses_little(tmp_path: Path) -> None:
     log_path = tmp_path / "log.mcap"
     log = McapLog(log_path, "rec")
     try:
-        payload = pb.Sense(tick=1).SerializeToString()
+        sense = pb.Sense(tick=1, period_ns=20_000_000)
+        sense.header.schema = SCHEMA_VERSION
+        payload = sense.SerializeToString()
         for _ in range(20000):
             log.write("polybot/rec/hw/1/sense", payload)
         assert log_path.stat().st_size > 0, "chunks reach the disk while the run goes on"
