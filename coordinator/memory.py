@@ -1,11 +1,12 @@
 """What a module remembers of the robot bus, so that it can take over as coordinator.
 
-Nothing may live only in the coordinator's memory (a SIGKILL loses it). The
-module next in line (the deputy: the one the election rule would pick if the
-coordinator went) listens to the joint states, latch reports, phase
-reports and topology changes on the bus (``REMEMBERED``), as any CAN node could; when it is elected, its new
-coordinator role starts from that memory and from the sensors. A dead
-module's last reported angle is where its brake holds it.
+Nothing may live only in the coordinator's memory (a SIGKILL loses it). Every
+module listens to the joint states, latch reports, phase reports and topology
+changes on the bus (``REMEMBERED``), as any CAN node could, from its start: the
+coordinator and the next in line may die in a row, and whoever the election
+picks then needs the angles of modules that died before it was next. When it is
+elected, its new coordinator role starts from that memory and from the sensors.
+A dead module's last reported angle is where its brake holds it.
 """
 
 from __future__ import annotations

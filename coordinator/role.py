@@ -8,7 +8,7 @@ from google.protobuf.message import Message
 
 from bus.catalogue import JOINT_STATE, Topic
 from coordinator.debug import DebugChannel
-from coordinator.election import Election, elect
+from coordinator.election import Election
 from coordinator.memory import BusMemory
 from coordinator.tasks import TASKS
 from bus.flash import FirmwareConfig
@@ -27,12 +27,6 @@ class CoordinatorRole:
         port.listen(JOINT_STATE)
         self.task = TASKS[kind](config, election.epoch, port, memory=memory, live=live,
                                 debug=debug)
-
-    @staticmethod
-    def deputy(leader: int, live: Iterable[int]) -> int | None:
-        """Who the election rule picks if ``leader`` goes: the module that keeps a memory."""
-        rest = set(live) - {leader}
-        return elect(rest).leader if rest else None
 
     def tick(self, now: float, messages: list[tuple[Topic, Message]]) -> None:
         self.task.tick(now, messages)

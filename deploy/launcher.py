@@ -22,7 +22,8 @@ from pathlib import Path
 from typing import Protocol
 
 from bus.can.settings import CanSettings
-from bus.errors import PolybotError, RunError
+from bus.errors import LogError, PolybotError, RunError
+from bus.log.reader import LogReader
 from bus.node import Node
 from bus.report import BusReport, bus_summary, report_path
 from bus.transport import Transport, open_transport
@@ -37,6 +38,7 @@ from deploy.supervisor import Supervisor
 from physics.scenario import Scenario
 
 GRACE_S = 3.0   # after the physics server ends: time for the others to close their sessions
+DEAD_WORLD_GRACE_S = 0.5   # after it died: nothing more will come, stop the rest at once
 POLL_S = 0.05
 
 
@@ -103,6 +105,22 @@ def _bus_summary(children: list[Supervised], supervisor: Node, out_dir: Path) ->
         else:
             reports.append(report)
     return bus_summary(reports, unreported)
+
+
+def _log_summary(out_dir: Path, recorder: Supervised) -> dict:
+    """``summary.json``'s ``log``: whether the recorder closed it, and what a torn one holds."""
+    path = out_dir / "log.mcap"
+    if recorder.returncode == 0:
+        return {"path": "log.mcap", "complete": True}
+    try:
+        info = LogReader(path).info()
+    except LogError as err:
+        return {"path": "log.mcap", "complete": False, "messages": 0, "detail": str(err)}
+    until = (info.end_ns - info.start_ns) / 1e9 if info.message_count else 0.0
+    return {"path": "log.mcap", "complete": info.complete, "messages": info.message_count,
+            "until_s": round(until, 3),
+            "detail": f"{info.message_count} messages recovered, up to sim {until:.2f} s "
+                      "(what the recorder still held was lost)"}
 
 
 def _ended(c: Supervised) -> str:
@@ -212,6 +230,7 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
         signal.signal(signal.SIGINT, lambda s, f: interrupted.set())
 
     children: list[Supervised] = list(started)
+    physics: Supervised | None = None
     failure = ""
     fetch_failed: list[str] = []
     wall0 = time.monotonic()
@@ -268,7 +287,10 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
             progress.say(f"{failure}. Its last output:\n{physics.tail()}")
     finally:
         servers = [c for c in children if c.role == "can-server"]
-        _stop_all([c for c in children if c not in servers], hub, GRACE_S)
+        # A dead physics server sends no end of the run: nobody is finishing anything.
+        physics_died = physics is not None and physics.returncode not in (0, None)
+        _stop_all([c for c in children if c not in servers], hub,
+                  DEAD_WORLD_GRACE_S if physics_died else GRACE_S)
         for agent in hub.agents:
             fetch_failed += agent.fetch(out_dir)
         if in_main:
@@ -289,6 +311,11 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
                             wall, supervisor, evaluation, infos)
     summary["router"] = hub.local
     summary["bus"] = _bus_summary(children, node, out_dir)
+    recorder = next((c for c in children if c.role == "recorder"), None)
+    if recorder is not None:
+        summary["log"] = _log_summary(out_dir, recorder)
+        if not summary["log"]["complete"]:
+            progress.say(f"the log is torn ({_ended(recorder)}): {summary['log']['detail']}")
     if plan is not None and bus is not None:
         _can_summary(summary, plan, bus, node.transport, out_dir, can_modules)
     if manifest is not None:

@@ -55,6 +55,8 @@ class ModuleRuntime:
         self.port.listen(SLOT_SYNC)
         self.port.listen(LATCH_COMMAND, LATCH_COMMAND.keyexpr(fw.robot, module=fw.module_id))
         self.port.listen(ELECTION)
+        for topic in REMEMBERED:        # any module may have to take over, however many die
+            self.port.listen(topic)
         node.watch(liveliness_key(fw.robot, "module", "*"), self._on_token)
         node.subscribe(SIM_STATUS, self._on_status)
         node.subscribe(SENSE, self._on_sense, SENSE.key(fw.robot, module=fw.module_id))
@@ -150,9 +152,6 @@ class ModuleRuntime:
             self._announce = True
         else:
             self.coordinator = None
-            if CoordinatorRole.deputy(term.leader, self.elector.live) == self.module_id:
-                for topic in REMEMBERED:
-                    self.port.listen(topic)
 
     def _send_debug(self, msg: pb.CoordinatorDebug) -> None:
         """The coordinator's debug channel: beside the hardware plane, never on the robot bus."""

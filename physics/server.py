@@ -34,6 +34,7 @@ log = logging.getLogger("polybot.physics")
 
 MODES = ("lockstep", "realtime")
 STATUS_PERIOD_S = 0.5
+LATE_S = 1.0     # lockstep: a module this late for a tick is reported (it may be stalled)
 
 
 class PhysicsServer:
@@ -294,9 +295,26 @@ class PhysicsServer:
                            f"within {self.barrier_timeout_s:.0f} s")
 
     def _wait_barrier(self) -> None:
+        since = time.monotonic()
+        said = False
+
+        def watchdog() -> None:
+            """A module LATE_S late says so once (a stalled process; its token stays until
+            its session's lease runs out)."""
+            nonlocal said
+            waited = time.monotonic() - since
+            if waited >= LATE_S and not said:
+                with self._cond:
+                    late = sorted(self.live - set(self.drives))
+                said = True
+                log.warning("modules %s late for tick %d (%.1f s): waiting", late, self.tick,
+                            waited)
+                self._publish_status(f"late: modules {late} have not answered tick "
+                                     f"{self.tick} for {waited:.1f} s")
+
         self._wait(lambda: self.live <= set(self.drives), self.barrier_timeout_s,
                    lambda: f"modules {sorted(self.live - set(self.drives))} did not answer tick "
-                           f"{self.tick} within {self.barrier_timeout_s:.0f} s")
+                           f"{self.tick} within {self.barrier_timeout_s:.0f} s", watchdog)
 
     def _should_stop(self) -> bool:
         if self.abort.is_set():

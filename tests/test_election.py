@@ -53,6 +53,7 @@ def test_the_coordinator_dies_another_takes_over_and_old_commands_are_refused() 
             if tick == 10:      # 0.2 s: the coordinator's process vanishes (SIGKILL)
                 nodes[1].close()
             if tick == 100:     # a stale command from the dead term must be refused
+                nodes[5].src = 1    # as the dead coordinator sent it (other ids are dropped)
                 nodes[5].publish(JOINT_COMMAND, pb.JointCommand(
                     target_module=3, epoch=1, angle_rad=math.radians(45)), module=3)
 

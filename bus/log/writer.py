@@ -3,11 +3,14 @@
 It knows no message encoding: callers hand it bytes, a schema (name,
 encoding, data) and the log time. Messages from many processes reach the
 recorder slightly out of order (a supervisor's ACK of tick *k* arrives after
-tick *k + 1*'s traffic), so they wait in a small reorder window of log time
-and leave sorted; a message later than the window is written at the last
-written time (counted in :attr:`LogWriter.late`), so the file is always in
-strict log-time order. Metadata and attachments go first, before any
-message, so that a torn log still describes itself.
+tick *k + 1*'s traffic), so they wait in a small reorder window (2 s of
+log time, 16 KiB at most) and leave sorted; a message later than the window
+is written at the last written time (counted in :attr:`LogWriter.late`), so
+the file is always in strict log-time order. Chunks are small
+(:data:`CHUNK_SIZE`), so a killed recorder loses at most
+:data:`LOSS_BUDGET` bytes of messages: its open chunk and its window.
+Metadata and attachments go first, before any message, so that a torn log
+still describes itself.
 """
 
 from __future__ import annotations
@@ -23,7 +26,13 @@ from typing import IO
 
 from mcap.writer import CompressionType, Writer
 
-CHUNK_SIZE = 64 * 1024          # a killed run loses at most one chunk
+from bus.errors import LogError
+
+LOSS_BUDGET = 64 * 1024
+"""What a killed recorder may lose at most, in message bytes: its open chunk and what its
+reorder window holds (``tests/test_faults.py`` measures it)."""
+HELD_BYTES = 16 * 1024          # the reorder window never holds more than this
+CHUNK_SIZE = LOSS_BUDGET - HELD_BYTES
 REORDER_WINDOW_NS = 2_000_000_000
 """Log time a message may lag the newest one and still be sorted in (lockstep lags <= settle_s)."""
 MAX_HELD = 10_000               # never hold more messages than this, whatever their times
@@ -62,28 +71,43 @@ class LogWriter:
 
     def __init__(self, path: Path, *, metadata: dict[str, dict[str, str]] | None = None,
                  attachments: Iterable[Attachment] = (), chunk_size: int = CHUNK_SIZE,
-                 window_ns: int = REORDER_WINDOW_NS, library: str = "polybot") -> None:
+                 window_ns: int = REORDER_WINDOW_NS, held_bytes: int = HELD_BYTES,
+                 library: str = "polybot") -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh: IO[bytes] = open(self.path, "wb")
-        self._writer = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self._writer.start(profile="", library=library)
-        for name, values in (metadata or {}).items():
-            self._writer.add_metadata(name, dict(values))
-        for a in attachments:
-            self._writer.add_attachment(create_time=time.time_ns(), log_time=0, name=a.name,
-                                        media_type=a.media_type, data=a.data)
+        # Buffered (mcap would wrap a raw file in a buffer of its own, which close never
+        # flushes), and flushed after every message: messages gather in the open chunk in
+        # memory, so only a finished chunk reaches the file, at once.
+        try:
+            self._fh: IO[bytes] = open(self.path, "wb")
+            self._writer = Writer(self._fh, chunk_size=chunk_size,
+                                  compression=CompressionType.ZSTD)
+            self._writer.start(profile="", library=library)
+            for name, values in (metadata or {}).items():
+                self._writer.add_metadata(name, dict(values))
+            for a in attachments:
+                self._writer.add_attachment(create_time=time.time_ns(), log_time=0, name=a.name,
+                                            media_type=a.media_type, data=a.data)
+            self._fh.flush()
+        except OSError as err:
+            raise LogError(f"cannot write {self.path}: {err.strerror or err}") from err
         self.window_ns = window_ns
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._held: list[_Held] = []
         self._arrivals = 0
+        self._held_bytes = 0
+        self.held_bytes = held_bytes
         self._newest = 0
         self._last_written = 0
         self._lock = threading.Lock()
         self.counts: Counter[str] = Counter()
         self.late = 0
         self.closed = False
+        self.error = ""
+        """Why the file could not be written (a full disk): the log stays torn, nothing more
+        is written, and :attr:`unwritten` counts what came after."""
+        self.unwritten = 0
 
     def channel(self, topic: str, message_encoding: str, schema: SchemaRef | None = None,
                 metadata: dict[str, str] | None = None) -> int:
@@ -112,18 +136,31 @@ class LogWriter:
         with self._lock:
             if self.closed:
                 return
-            cid = self._channel(topic, message_encoding, schema, metadata)
-            seq = self.counts[topic]
-            self.counts[topic] += 1
-            self._arrivals += 1
-            heapq.heappush(self._held, _Held(log_time, self._arrivals, cid, data, time.time_ns(),
-                                             seq))
-            self._newest = max(self._newest, log_time)
-            while self._held and (self._held[0].log_time <= self._newest - self.window_ns
-                                  or len(self._held) > MAX_HELD):
-                self._emit(heapq.heappop(self._held))
+            if self.error:
+                self.unwritten += 1
+                return
+            try:
+                self._hold(topic, log_time, data, message_encoding, schema, metadata)
+            except OSError as err:
+                raise self._failed(err) from err
+
+    def _hold(self, topic: str, log_time: int, data: bytes, message_encoding: str,
+              schema: SchemaRef | None, metadata: dict[str, str] | None) -> None:
+        cid = self._channel(topic, message_encoding, schema, metadata)
+        seq = self.counts[topic]
+        self.counts[topic] += 1
+        self._arrivals += 1
+        heapq.heappush(self._held, _Held(log_time, self._arrivals, cid, data, time.time_ns(),
+                                         seq))
+        self._held_bytes += len(data)
+        self._newest = max(self._newest, log_time)
+        while self._held and (self._held[0].log_time <= self._newest - self.window_ns
+                              or len(self._held) > MAX_HELD
+                              or self._held_bytes > self.held_bytes):
+            self._emit(heapq.heappop(self._held))
 
     def _emit(self, m: _Held) -> None:
+        self._held_bytes -= len(m.data)
         log_time = m.log_time
         if log_time < self._last_written:
             self.late += 1
@@ -131,6 +168,7 @@ class LogWriter:
         self._last_written = log_time
         self._writer.add_message(m.channel_id, log_time=log_time, data=m.data,
                                  publish_time=m.publish_time, sequence=m.sequence)
+        self._fh.flush()
 
     def close(self) -> None:
         """Write what the window holds, then the summary. Idempotent."""
@@ -138,7 +176,19 @@ class LogWriter:
             if self.closed:
                 return
             self.closed = True
-            while self._held:
-                self._emit(heapq.heappop(self._held))
-            self._writer.finish()
-            self._fh.close()
+            try:
+                if not self.error:
+                    while self._held:
+                        self._emit(heapq.heappop(self._held))
+                    self._writer.finish()
+            except OSError as err:
+                raise self._failed(err) from err
+            finally:
+                try:
+                    self._fh.close()
+                except OSError:
+                    pass        # a full disk: what the buffer held is lost with the tail
+
+    def _failed(self, err: OSError) -> LogError:
+        self.error = f"cannot write {self.path}: {err.strerror or err}"
+        return LogError(self.error)

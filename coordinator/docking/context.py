@@ -185,7 +185,7 @@ class DockContext:
         return topo
 
     def change_topology(self, a: Face, b: Face, joined: bool) -> None:
-        """Join or undo a connection, and say so on the bus (the deputy remembers it)."""
+        """Join or undo a connection, and say so on the bus (every module remembers it)."""
         change = pb.TopologyChange(epoch=self.epoch, module_a=a[0], face_a=a[1], module_b=b[0],
                                    face_b=b[1], orientation=self.orientation, joined=joined)
         self.topology.apply(change)
