@@ -41,5 +41,15 @@ class RunError(PolybotError):
     """A run could not start or was aborted (a child died, a timeout passed)."""
 
 
+class DiskError(RunError):
+    """A run folder could not be written (a full disk, a read-only one, no permission)."""
+
+    def __init__(self, path: object, err: OSError, outcome: str = "") -> None:
+        self.path = path
+        super().__init__(f"cannot write {path}: {err.strerror or err}"
+                         + (f" ({outcome})" if outcome else "")
+                         + "; free some space there or pass another --out")
+
+
 class LogError(PolybotError):
     """A log file is missing, unreadable or not an MCAP file."""

@@ -122,6 +122,11 @@ class McapLog:
     def closed(self) -> bool:
         return self._writer.closed
 
+    @property
+    def error(self) -> str:
+        """Why the file could not be written (empty: it could)."""
+        return self._writer.error
+
     def write(self, key: str, payload: bytes) -> None:
         """Log one message at its header stamp.
 
@@ -191,6 +196,8 @@ class RecorderRuntime:
         self.node = node
         self.log = McapLog(path, node.robot, description)
         self.finished = threading.Event()
+        self.failed = threading.Event()
+        """The log could not be written (a full disk): the recorder gives up, saying why."""
         self.last_message = time.monotonic()
         node.subscribe_raw(f"polybot/{node.robot}/**", self._on_sample)
         node.subscribe(SIM_STATUS, self._on_status)
@@ -198,14 +205,26 @@ class RecorderRuntime:
 
     def _on_sample(self, key: str, payload: bytes) -> None:
         self.last_message = time.monotonic()
-        self.log.write(key, payload)
+        try:
+            self.log.write(key, payload)
+        except LogError as err:
+            log.error("%s: the log ends here", err)
+            self.failed.set()
 
     def _on_status(self, status: pb.SimStatus, key: str) -> None:
         if status.state == pb.SIM_FINISHED:
             self.finished.set()
 
+    @property
+    def error(self) -> str:
+        return self.log.error
+
     def close(self) -> None:
-        self.log.close()
+        try:
+            self.log.close()
+        except LogError as err:
+            log.error("%s: the log is torn", err)
+            self.failed.set()
 
 
 def inspect_log(path: str | Path) -> LogInfo:
@@ -246,18 +265,29 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     node = Node(transport, args.robot, 0, inline=True, name="recorder")
     node.subscribe(TRUTH, lambda truth, key: clock.mark(truth.header.stamp_ns))
-    recorder = RecorderRuntime(node, args.out, description)
+    try:
+        recorder = RecorderRuntime(node, args.out, description)
+    except LogError as err:
+        node.close()
+        print(f"polybot-recorder: {err}", file=sys.stderr)
+        return 1
     try:
         gone = watch_parent(node, liveliness_key(args.robot, "supervisor", "*"))
-        while not (stop.is_set() or gone.is_set()):
+        while not (stop.is_set() or gone.is_set() or recorder.failed.is_set()):
             if recorder.finished.is_set() and time.monotonic() - recorder.last_message > 0.3:
                 break
             time.sleep(0.05)
     finally:
         node.close()       # no more callbacks after this
         recorder.close()
-        write_can_report(transport, args)
-        write_bus_report(node, args, recorder.log.malformed)
+        try:
+            write_can_report(transport, args)
+            write_bus_report(node, args, recorder.log.malformed)
+        except OSError as err:      # a full disk: the launcher counts this one unreported
+            log.error("cannot write the bus report: %s", err.strerror or err)
+    if recorder.failed.is_set():
+        print(f"polybot-recorder: {recorder.error}", file=sys.stderr)
+        return 1
     total = sum(recorder.log.counts.values())
     log.info("wrote %d messages on %d channels to %s (%d arrived after the reorder window)",
              total, len(recorder.log.counts), args.out, recorder.log.late)

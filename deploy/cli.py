@@ -8,13 +8,14 @@ stderr naming what is wrong and the fix).
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import logging
 import sys
 import time
 from pathlib import Path
 
-from bus.errors import PolybotError, RunError
+from bus.errors import DiskError, PolybotError, RunError
 from deploy.progress import Progress
 from physics.parts.datasheet import DATASHEETS
 from physics.trial import STREAMS, check_stream
@@ -22,6 +23,8 @@ from physics.trial import STREAMS, check_stream
 TRANSPORTS = ("local", "zenoh", "can")
 EVAL_TRANSPORTS = ("local", "zenoh")
 MODES = ("lockstep", "realtime")
+UNWRITABLE = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES)
+"""Why a run folder cannot be written (a full disk): one line, exit 1, never a traceback."""
 DEBUG_COMMANDS = ("replay", "view", "rerun", "diff")   # deploy/debug/<name>.py: add_parser, run
 
 
@@ -431,6 +434,12 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # `polybot inspect LOG | head`
         sys.stderr.close()
         return 0
+    except OSError as err:
+        if err.errno not in UNWRITABLE:
+            raise
+        print(f"polybot: run failed: {DiskError(err.filename or 'the run folder', err)}",
+              file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("polybot: interrupted", file=sys.stderr)
         return 130

@@ -19,7 +19,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import Any
 
-from bus.errors import PolybotError
+from bus.errors import DiskError, PolybotError
 from bus.report import report_path
 from bus.zenoh_config import ZenohSettings
 
@@ -165,8 +165,11 @@ def start(spec: ProcessSpec, run_dir: Path, zenoh: ZenohSettings, host: str = ""
     """Write the spec's files into ``run_dir`` and start it there."""
     for name, text in spec.files.items():
         path = run_dir / name
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(text)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(text)
+        except OSError as err:
+            raise DiskError(path, err) from err
     logs = run_dir / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     log_path = logs / f"{spec.name}.log"

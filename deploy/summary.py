@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from bus.errors import DiskError
 from deploy.supervisor import Evaluation, Supervisor
 from physics.scenario import Scenario
 
@@ -68,8 +69,17 @@ def build_summary(scenario: Scenario, transport: str, mode: str, wall_time_s: fl
 
 
 def write_summary(out_dir: Path, summary: dict[str, Any]) -> Path:
+    """``summary.json``, whole or not at all: where it cannot be written (a full disk), no
+    summary is left, not even an earlier run's, and :class:`DiskError` says why."""
     path = out_dir / "summary.json"
     tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(summary, indent=2) + "\n")
-    tmp.replace(path)
+    try:
+        tmp.write_text(json.dumps(summary, indent=2) + "\n")
+        tmp.replace(path)
+    except OSError as err:
+        for stale in (tmp, path):
+            stale.unlink(missing_ok=True)
+        outcome = "succeeded" if summary.get("success") else \
+            f"failed: {summary.get('failure') or 'see above'}"
+        raise DiskError(path, err, f"the run {outcome}") from err
     return path
