@@ -76,6 +76,10 @@ class HostNet:
         subprocess.run(["ip", "-n", self.names[0], "link", "del", f"{self.tag}v{i}a"],
                        capture_output=True, timeout=10)
 
+    def link(self, i: int, up: bool) -> None:
+        """Take host ``i``'s link down or bring it back (its addresses stay)."""
+        _ip("-n", self.names[0], "link", "set", f"{self.tag}v{i}a", "up" if up else "down")
+
     def destroy(self) -> None:
         """Remove every namespace made (their veth ends go with them); safe to repeat."""
         for name in reversed(self.names):

@@ -360,6 +360,43 @@ def test_bad_input_is_caught_before_any_process_starts(
                     (certs / f"host-arm.{ext}.good").rename(certs / f"host-arm.{ext}")
 
 
+def test_a_link_cut_for_3_s_ends_the_run_cleanly_and_the_host_serves_again(
+        net: HostNet, deployment: tuple[Path, Agents], tmp_path: Path) -> None:
+    """Issue 16: the arm host's cable out for 3 s, then back. Longer than the launcher's
+    patience (1.5 s without its agent's answer) and the links' 3 s lease: the run ends
+    naming the host, nothing outlives it on any host, and the host's agent, reachable
+    again, runs the next run (the next test's). No `tc netem` here (docs/faults.md)."""
+    from tests.faults import figure
+
+    manifest, agents = deployment
+    proc = _run(net, manifest, LONG, tmp_path / "run")
+    try:
+        _running(tmp_path / "run")
+        remote = _descendants(agents)
+        t0 = time.monotonic()
+        net.link(1, up=False)
+        try:
+            time.sleep(3.0)
+        finally:
+            net.link(1, up=True)
+        _finish(proc, 20)
+        ended = time.monotonic() - t0
+        left = _gone(remote, 5.0)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert not left, f"outlived the run on their hosts: {[p.cmdline() for p in left]}"
+    assert proc.returncode == 1
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["failure"].startswith("host arm was lost"), summary["failure"]
+    assert summary["success"] is False
+    assert agents.procs[1].poll() is None, "the arm host's agent did not survive the cut"
+    figure("link_cut_3s", ended_s=round(ended, 2),
+           outcome="the run ended naming the lost host; every process on every host ended; "
+                   "the host's agent stayed up for the next run",
+           command="pytest tests/test_hosts_net.py -k link_cut")
+
+
 def test_a_dead_host_is_named_and_ends_the_run(net: HostNet, deployment: tuple[Path, Agents],
                                                tmp_path: Path) -> None:
     """Kept last: the host it kills stays down."""
