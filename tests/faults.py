@@ -33,16 +33,72 @@ from tests.conftest import ROOT, polybot_cmd
 FIGURES = Path(os.environ.get("POLYBOT_FAULT_FIGURES", ROOT / "runs" / "faults.json"))
 
 
-def figure(fault: str, **values: Any) -> None:
-    """Print one fault's figures and keep them in :data:`FIGURES` (merged by fault)."""
-    print(f"FAULT {fault}: " + ", ".join(f"{k} {v}" for k, v in values.items()))
+def figure(key: str, *, fault: str, detected: str, outcome: str, command: str,
+           **values: Any) -> None:
+    """Print one fault's figures and keep them in :data:`FIGURES` (merged by key): the fault
+    in words, when it was detected and what the run did (measured, in words for the README's
+    table), the command that measures it, and the raw figures."""
+    values = dict(fault=fault, detected=detected, outcome=outcome, command=command, **values)
+    print(f"FAULT {key}: " + ", ".join(f"{k} {v}" for k, v in values.items()))
     FIGURES.parent.mkdir(parents=True, exist_ok=True)
     try:
         known = json.loads(FIGURES.read_text())
     except (OSError, ValueError):
         known = {}
-    known[fault] = {**values, "measured": time.strftime("%Y-%m-%d %H:%M:%S")}
+    known[key] = {**values, "measured": time.strftime("%Y-%m-%d %H:%M:%S")}
     FIGURES.write_text(json.dumps(known, indent=1, sort_keys=True) + "\n")
+
+
+TABLE_KEYS = ("sigkill_module_medium_range", "sigkill_module_continue", "sigstop_module_2s",
+              "sigstop_module_30s", "sigkill_physics", "sigkill_recorder", "sigkill_launcher",
+              "sigkill_coordinator_twice", "link_cut_3s", "disk_full_at_start",
+              "disk_fills_during_run")
+"""The README's rows, in order (a figure not yet measured is left out, and named)."""
+BEGIN, END = "<!-- faults table: python -m tests.faults --table -->", "<!-- end faults table -->"
+
+
+def table(figures: dict[str, dict[str, Any]]) -> str:
+    """The "Faults it survives" table, from :data:`FIGURES`' entries."""
+    rows = ["| fault | detected | outcome | command |", "|---|---|---|---|"]
+    for key in TABLE_KEYS:
+        if "fault" in figures.get(key, {}):
+            f = figures[key]
+            rows.append(f"| {f['fault']} | {f['detected']} | {f['outcome']} | "
+                        f"`{f['command']}` |")
+    return "\n".join(rows)
+
+
+def rewrite_readme(readme: Path, figures: dict[str, dict[str, Any]]) -> list[str]:
+    """Put the table between the README's markers; the keys without a figure."""
+    text = readme.read_text()
+    start, end = text.find(BEGIN), text.find(END)
+    if start < 0 or end < start:
+        raise SystemExit(f"{readme}: no {BEGIN} ... {END} markers; add them where the table goes")
+    readme.write_text(text[:start + len(BEGIN)] + "\n" + table(figures) + "\n"
+                      + text[end:])
+    return [k for k in TABLE_KEYS if "fault" not in figures.get(k, {})]
+
+
+def main() -> int:
+    import argparse
+    import sys
+
+    parser = argparse.ArgumentParser(prog="python -m tests.faults",
+                                     description="the README's faults table from the figures")
+    parser.add_argument("--table", action="store_true", required=True,
+                        help="rewrite the table between the README's markers")
+    parser.add_argument("--readme", type=Path, default=ROOT / "README.md")
+    args = parser.parse_args()
+    try:
+        figures = json.loads(FIGURES.read_text())
+    except (OSError, ValueError) as err:
+        print(f"no figures in {FIGURES} ({err}); run pytest tests/test_faults.py "
+              "tests/test_disk.py tests/test_hosts_net.py first", file=sys.stderr)
+        return 2
+    missing = rewrite_readme(args.readme, figures)
+    if missing:
+        print(f"not measured yet, left out: {', '.join(missing)}", file=sys.stderr)
+    return 0
 
 
 class FaultRun:
@@ -104,7 +160,13 @@ class FaultRun:
 
     def child(self, marker: str) -> psutil.Process:
         """The child whose command line holds ``marker`` (``module-4.json``, ``bus.recorder``)."""
-        return next(p for p in self.children() if marker in " ".join(p.cmdline()))
+        for p in self.children():
+            try:
+                if marker in " ".join(p.cmdline()):
+                    return p
+            except psutil.Error:        # one that died (a zombie until the launcher reaps it)
+                continue
+        raise AssertionError(f"no process of the run has {marker!r} in its command line")
 
     def finish(self, timeout: float) -> int:
         """Its exit status, once it ends; killed (group and all) if it has not within ``timeout``."""
@@ -206,3 +268,7 @@ def exit_time(procs: list[psutil.Process], timeout: float) -> float | None:
     """Seconds until the last of ``procs`` ended, or None if some outlived ``timeout``."""
     t0 = time.monotonic()
     return None if gone(procs, timeout) else time.monotonic() - t0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

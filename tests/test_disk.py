@@ -51,6 +51,11 @@ def _one_clear_line(stderr: str) -> str:
     return lines[0]
 
 
+def _outcome(line: str, mount: Path) -> str:
+    said = line.removeprefix("polybot: run failed: ").split("; free some space")[0]
+    return f"exit 1, one line (`{said.replace(str(mount), 'DISK')}`), no summary.json"
+
+
 def _no_success_claimed(out: Path) -> None:
     summary = out / "summary.json"
     if summary.exists():
@@ -66,8 +71,9 @@ def test_a_run_on_a_full_disk_fails_in_one_line(small_disk: Path) -> None:
     assert done.returncode == 1
     line = _one_clear_line(done.stderr)
     _no_success_claimed(out)
-    figure("disk_full_at_start", outcome=line.removeprefix("polybot: run failed: ")
-           .replace(str(small_disk), "DISK"),
+    figure("disk_full_at_start", fault="a run folder on a full disk",
+           detected="the first write (before any process starts)",
+           outcome=_outcome(line, small_disk),
            command="pytest tests/test_disk.py -k full_disk_fails")
 
 
@@ -83,6 +89,7 @@ def test_a_disk_that_fills_during_the_run_ends_it_without_a_summary_of_success(
     assert "recorder" in line and "exited with status 1" in line, line
     assert "the log is torn" in done.stderr
     _no_success_claimed(out)
-    figure("disk_fills_during_run", outcome=line.removeprefix("polybot: run failed: ")
-           .replace(str(small_disk), "DISK"),
+    figure("disk_fills_during_run", fault="the disk fills during the run",
+           detected="the recorder's first chunk that does not fit",
+           outcome=_outcome(line, small_disk),
            command="pytest tests/test_disk.py -k fills_during")

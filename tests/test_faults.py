@@ -63,8 +63,9 @@ def test_sigkill_of_a_module_in_medium_range_holds_and_ends_the_run_naming_it(
     physics_log = (run.out / "logs" / "physics.log").read_text()
     assert "module 4 went away" in physics_log and "its motor holds" in physics_log
     assert not gone(children, 1.0)
-    figure("sigkill_module_medium_range", detected_s=round(said - t0, 2),
-           outcome="the run ended naming module 4; its motor held its last setpoint",
+    figure("sigkill_module_medium_range", fault="SIGKILL of a module (4) in medium range",
+           detected=f"{said - t0:.2f} s (the launcher)", detected_s=round(said - t0, 2),
+           outcome="the run ends naming module 4, its motor holding its last setpoint",
            command="pytest tests/test_faults.py -k sigkill_of_a_module_in_medium_range")
 
 
@@ -90,9 +91,11 @@ def test_sigkill_of_a_module_with_continue_the_robot_docks_without_that_joint(
     assert summary["coordinator"]["terms"] == [{"epoch": 1, "leader": 1}]
     assert next(p for p in summary["processes"] if p["module_id"] == 3)["exit_status"] == -9
     assert "module 3" in summary["bus"]["unreported"]
-    figure("sigkill_module_continue", robot_detected_s=round(seen - t0, 2),
-           launcher_detected_s=round(said - t0, 2),
-           outcome="docked and latched with module 3's joint braked",
+    figure("sigkill_module_continue",
+           fault="SIGKILL of a module (3) in medium range, on_module_loss = \"continue\"",
+           detected=f"{seen - t0:.2f} s (the coordinator), {said - t0:.2f} s (the launcher)",
+           robot_detected_s=round(seen - t0, 2), launcher_detected_s=round(said - t0, 2),
+           outcome="docks and latches with module 3's joint braked",
            command="pytest tests/test_faults.py -k sigkill_of_a_module_with_continue")
 
 
@@ -124,10 +127,10 @@ def test_sigstop_of_a_module_for_2_s_is_reported_then_the_run_goes_on_unchanged(
     _, clean = grow_run
     assert read_messages(run.out / "log.mcap") == read_messages(clean / "log.mcap"), \
         "lockstep: the same log as the demo's"
-    figure("sigstop_module_2s", detected_s=round(late.at - t0, 2),
-           stalled_s=round(resumed - t0, 2),
-           outcome="reported late by the physics server; resumed on SIGCONT; the same log as "
-                   "without the stall",
+    figure("sigstop_module_2s", fault="SIGSTOP of a module for 2 s (lockstep)",
+           detected=f"{late.at - t0:.2f} s (the physics server: late for a tick)",
+           detected_s=round(late.at - t0, 2), stalled_s=round(resumed - t0, 2),
+           outcome="goes on at SIGCONT and docks: the same log as without the stall",
            command="pytest tests/test_faults.py -k sigstop_of_a_module_for_2_s")
 
 
@@ -159,9 +162,12 @@ def test_sigstop_of_a_module_for_30_s_is_lost_at_the_lease_and_the_run_ends_sayi
     assert summary["failure"] == ("medium range: a module the task needs vanished (module 3)"
                                   ), summary["failure"]
     assert summary["mission"]["state"] == "failed"
-    figure("sigstop_module_30s", late_s=round(late.at - t0, 2), lost_s=round(seen - t0, 2),
+    figure("sigstop_module_30s", fault="SIGSTOP of a module for 30 s (lockstep)",
+           detected=f"late after {late.at - t0:.2f} s, lost after {seen - t0:.1f} s (the lease)",
+           late_s=round(late.at - t0, 2), lost_s=round(seen - t0, 2),
            ended_s=round(ended - t0, 2),
-           outcome="reported late, then lost at the lease: the mission failed naming module 3",
+           outcome=f"the mission fails naming module 3; the run ends {ended - t0:.0f} s after "
+                   "the stop",
            command="pytest tests/test_faults.py -k sigstop_of_a_module_for_30_s")
 
 
@@ -171,8 +177,8 @@ def test_sigkill_of_the_physics_server_ends_everything_within_5_s_and_the_log_re
     w = Watcher(run.endpoint, "grow")
     try:
         _medium_range(w)
-        children = [p for p in run.children() if "physics.process" not in " ".join(p.cmdline())]
         physics = run.child("physics.process")
+        children = [p for p in run.children() if p.pid != physics.pid]
         t0 = time.monotonic()
         physics.kill()
         said, _ = run.wait_line(rf"physics \(pid {physics.pid}\) exited with status -9", 10)
@@ -189,10 +195,11 @@ def test_sigkill_of_the_physics_server_ends_everything_within_5_s_and_the_log_re
     reader = LogReader(run.out / "log.mcap")
     assert reader.complete and not reader.torn, "the recorder closed its log"
     assert sum(1 for _ in reader.messages("/truth/state$")) > 20   # 10 Hz, to the kill
-    figure("sigkill_physics", detected_s=round(said - t0, 2),
+    figure("sigkill_physics", fault="SIGKILL of the physics server",
+           detected=f"{said - t0:.2f} s (the launcher)", detected_s=round(said - t0, 2),
            all_ended_s=round(ended - t0, 2),
-           outcome="every process ended; the run failed naming the physics server; the log "
-                   "is whole and reads",
+           outcome=f"everything ends within {ended - t0:.1f} s, naming the physics server; "
+                   "the log is whole",
            command="pytest tests/test_faults.py -k sigkill_of_the_physics_server")
 
 
@@ -239,12 +246,15 @@ def test_sigkill_of_the_recorder_loses_at_most_one_chunk_and_the_run_says_so(
     lost = [(k, p) for k, p in before if not _take(logged, (k, p))]
     lost_bytes = sum(len(p) for _, p in lost)
     assert lost_bytes <= LOSS_BUDGET, f"lost {len(lost)} messages, {lost_bytes} bytes"
-    figure("sigkill_recorder", detected_s=round(said - t0, 2), lost_messages=len(lost),
+    figure("sigkill_recorder", fault="SIGKILL of the recorder",
+           detected=f"{said - t0:.2f} s (the launcher)",
+           detected_s=round(said - t0, 2), lost_messages=len(lost),
            lost_kib=round(lost_bytes / 1024, 1), budget_kib=LOSS_BUDGET // 1024,
            chunk_kib=CHUNK_SIZE // 1024,
            recovered_messages=log["messages"],
-           outcome="the run ended naming the recorder; the torn log was read up to the kill "
-                   "and the summary says how much it holds",
+           outcome=f"the run ends naming it; the torn log reads ({log['messages']} messages), "
+                   f"{lost_bytes / 1024:.1f} KiB lost (budget {LOSS_BUDGET // 1024} KiB); "
+                   "summary.json says so",
            command="pytest tests/test_faults.py -k sigkill_of_the_recorder")
 
 
@@ -264,7 +274,7 @@ def test_sigkill_of_the_launcher_and_router_every_child_exits_within_5_s(
     try:
         _medium_range(w)
         children = run.children()
-        assert len(children) >= 9, [p.cmdline() for p in children]
+        assert len(children) >= 9, [p.pid for p in children]
         w.close()
         t0 = time.monotonic()
         run.proc.kill()
@@ -273,10 +283,12 @@ def test_sigkill_of_the_launcher_and_router_every_child_exits_within_5_s(
         left = gone(children, 0.0)
     finally:
         run.kill_all()
-    assert not left, f"orphans: {[(p.pid, p.cmdline()) for p in left]}"
+    assert not left, f"orphans: {[p.pid for p in left]}"
     assert ended is not None and ended < 5.0, f"the last child ended {ended} s after the kill"
-    figure("sigkill_launcher", all_ended_s=round(ended, 2), children=len(children),
-           outcome=f"all {len(children)} children ended by themselves; no orphan",
+    figure("sigkill_launcher", fault="SIGKILL of the launcher (the router, the supervisor)",
+           detected=f"{ended:.2f} s (the last child gone)", all_ended_s=round(ended, 2),
+           children=len(children),
+           outcome=f"all {len(children)} children end by themselves; no orphan",
            command="pytest tests/test_faults.py -k sigkill_of_the_launcher")
 
 
@@ -310,7 +322,9 @@ def test_the_coordinator_killed_twice_in_a_row_and_the_third_term_docks(
     phases = {p["name"]: p for p in summary["phases"]}
     assert phases["medium_range"]["epochs"] == [1, 2, 3] and phases["latch"]["ok"] is True
     lateral = phases["medium_range"]["end_error"]["lateral_mm"]
-    figure("sigkill_coordinator_twice", elected_s=[round(d, 2) for d in detected],
-           outcome=f"module 3 (term 3) resumed medium range, ended it {lateral:.1f} mm "
-                   "lateral and latched, joints 1 and 2 braked",
+    figure("sigkill_coordinator_twice", fault="SIGKILL of the coordinator, twice in a row",
+           detected=" and ".join(f"{d:.2f} s" for d in detected) + " (the elections)",
+           elected_s=[round(d, 2) for d in detected],
+           outcome=f"term 3 (module 3) resumes medium range, ends it {lateral:.1f} mm lateral "
+                   "and latches, joints 1 and 2 braked",
            command="pytest tests/test_faults.py -k coordinator_killed_twice")

@@ -391,9 +391,12 @@ def test_a_link_cut_for_3_s_ends_the_run_cleanly_and_the_host_serves_again(
     assert summary["failure"].startswith("host arm was lost"), summary["failure"]
     assert summary["success"] is False
     assert agents.procs[1].poll() is None, "the arm host's agent did not survive the cut"
-    figure("link_cut_3s", ended_s=round(ended, 2),
-           outcome="the run ended naming the lost host; every process on every host ended; "
-                   "the host's agent stayed up for the next run",
+    figure("link_cut_3s", fault="a test host's link cut for 3 s, then restored",
+           detected=f"the run over {ended:.1f} s after the cut (the launcher allows an agent "
+                    "1.5 s without an answer)",
+           ended_s=round(ended, 2),
+           outcome=f"the run ends {ended:.1f} s after the cut naming the host; nothing outlives "
+                   "it on any host; the agent serves the next run",
            command="pytest tests/test_hosts_net.py -k link_cut")
 
 
