@@ -20,7 +20,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-TASK_KINDS = ("scripted_motion", "dock")
+TASK_KINDS = ("scripted_motion", "dock", "cycle")
+DOCKING_KINDS = ("dock", "cycle")
+"""Tasks that run the docking phases (and are judged by the dock's checks)."""
 DOCK_PHASES = ("long_range", "medium_range", "short_range", "latch", "release")
 MEDIUM_METHODS = ("auto", "centering", "computed_offset")
 MODULE_LOSS = ("end", "continue")
@@ -30,7 +32,8 @@ Face = tuple[int, int]   # (module id, face: 0 = plate A, 1 = plate B)
 
 @dataclass(frozen=True)
 class Task:
-    """What the coordinator is asked to do: ``scripted_motion`` (joints to targets) or ``dock``."""
+    """What the coordinator is asked to do: ``scripted_motion`` (joints to targets), ``dock``,
+    or ``cycle`` (dock, latch, undock, again)."""
 
     kind: str = "scripted_motion"
     targets_deg: dict[int, float] = field(default_factory=dict)
@@ -56,6 +59,9 @@ class Task:
     # stop), or "continue" (the robot elects a new coordinator if it must, and
     # goes on without that module).
     on_module_loss: str = "end"
+    # cycle: rounds of dock, latch and undock (release of the moving face) before the
+    # task succeeds; 0: round after round until the run ends (bench/soak.py).
+    cycles: int = 0
 
     @property
     def docking_faces(self) -> tuple[Face, Face]:

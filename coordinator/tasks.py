@@ -9,7 +9,7 @@ from google.protobuf.message import Message
 
 from bus.catalogue import JOINT_COMMAND, JOINT_STATE, MISSION, Topic
 from bus.proto import polybot_pb2 as pb
-from coordinator.docking import Dock
+from coordinator.docking import Cycle, Dock
 from bus.flash import FirmwareConfig, Task
 from bus.port import RobotBusPort
 
@@ -78,4 +78,4 @@ def _scripted(config: FirmwareConfig, epoch: int, port: RobotBusPort,
     return ScriptedMotion(config.task, epoch, port)
 
 
-TASKS = {"scripted_motion": _scripted, "dock": Dock}
+TASKS = {"scripted_motion": _scripted, "dock": Dock, "cycle": Cycle}

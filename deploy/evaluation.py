@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from bus.errors import PolybotError
+from bus.flash import DOCKING_KINDS
 from deploy.cluster import batch_size, trial_pool
 from deploy.judge import phase_bound
 from physics import bounds
@@ -277,7 +278,7 @@ def evaluate(scenario_path: str, trials: int, transport: str, jobs: int, out_dir
     summaries = run_trials(scenario_path, trials, transport, jobs, out_dir, record, on_result,
                            stream, cluster, address)
     wall = time.monotonic() - t0
-    phases = scenario.task.phases if scenario.task.kind == "dock" else ()
+    phases = scenario.task.phases if scenario.task.kind in DOCKING_KINDS else ()
     gen = scenario.generation.name
     result = {"scenario": scenario.name, "scenario_path": scenario_path, "seed": scenario.seed,
               "stream": stream, "transport": transport, "jobs": jobs, "cluster": cluster,

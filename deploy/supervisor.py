@@ -18,6 +18,7 @@ import numpy as np
 
 from bus.catalogue import (ELECTION, FACE_CONTACT, JOINT_COMMAND, MISSION, PHASE, SIM_CONTROL,
                            SIM_STATUS, TOPOLOGY, TRUTH, Topic, liveliness_key)
+from bus.flash import DOCKING_KINDS
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
 from bus.reasons import PHASES as PHASE_NAMES
@@ -140,7 +141,7 @@ class Supervisor:
             doing = "waiting for modules to come alive"
         elif self.mission is None:
             doing = "starting"
-        elif self.scenario.task.kind == "dock":
+        elif self.scenario.task.kind in DOCKING_KINDS:
             doing = (f"mission {MISSION_NAMES[self.mission.state]} "
                      f"({PHASE_NAMES.get(self.mission.phase, 'starting')})")
         else:
@@ -296,7 +297,7 @@ class Supervisor:
             why = "no ground truth was received"
             return Evaluation(False, why, joints, [Check("run", False, why)])
         checks = [self.mission_check()]
-        if self.scenario.task.kind == "dock":
+        if self.scenario.task.kind in DOCKING_KINDS:
             checks += self._dock_checks()
         else:
             checks.append(self._joints_check(joints))

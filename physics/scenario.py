@@ -15,7 +15,7 @@ from typing import Any
 
 from bus.catalogue import ROBOT_NAME
 from bus.errors import ScenarioError
-from bus.flash import DOCK_PHASES, MEDIUM_METHODS, MODULE_LOSS, TASK_KINDS, Task
+from bus.flash import DOCK_PHASES, DOCKING_KINDS, MEDIUM_METHODS, MODULE_LOSS, TASK_KINDS, Task
 from physics.parts.datasheet import DATASHEETS, Datasheet
 
 
@@ -427,7 +427,7 @@ def _parse_task(path: str, table: dict[str, Any], ids: list[int], joint_limit: f
     moving, target = DEFAULT_TASK.moving, DEFAULT_TASK.target
     target_face = DEFAULT_TASK.target_face
     phases = DEFAULT_TASK.phases
-    if kind == "dock":
+    if kind in DOCKING_KINDS:
         target_face = r.get("target_face", int, DEFAULT_TASK.target_face)
         if target_face not in (0, 1):
             raise r.error("target_face", f"{target_face} is not a face",
@@ -478,11 +478,22 @@ def _parse_task(path: str, table: dict[str, Any], ids: list[int], joint_limit: f
     elif "release" in phases:
         raise r.error("phases", "the release phase needs a plate to release",
                       "add release = [module id, face]")
+    cycles = DEFAULT_TASK.cycles
+    if kind == "cycle":
+        if list(phases) != list(DOCK_PHASES) or release != (moving, 1):
+            raise r.error("kind", "a cycle docks, latches and undocks, round after round",
+                          f"list every phase ({', '.join(DOCK_PHASES)}) and release = "
+                          f"[{moving}, 1] (the moving face)")
+        cycles = r.get("cycles", int, DEFAULT_TASK.cycles)
+        if cycles < 0:
+            raise r.error("cycles", f"{cycles} rounds", "write 0 (until the run ends) or more")
+    elif "cycles" in table:
+        raise r.error("cycles", f"a {kind} task has no rounds", 'use kind = "cycle" or leave it out')
     on_loss = r.get("on_module_loss", str, DEFAULT_TASK.on_module_loss)
     if on_loss not in MODULE_LOSS:
         raise r.error("on_module_loss", f"unknown policy {on_loss!r}",
                       f"use one of: {', '.join(MODULE_LOSS)}")
-    return Task(kind=kind, targets_deg=targets, on_module_loss=on_loss, moving=moving,
+    return Task(kind=kind, targets_deg=targets, on_module_loss=on_loss, cycles=cycles, moving=moving,
                 target=target, target_face=target_face, phases=phases, medium_method=method, release=release,
                 allow_split=r.get("allow_split", bool, DEFAULT_TASK.allow_split),
                 approach_gap_mm=r.number("approach_gap_mm", DEFAULT_TASK.approach_gap_mm)

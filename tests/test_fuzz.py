@@ -38,7 +38,7 @@ from deploy.terms import TermBook
 from modules.fencing import election_problem
 from modules.ir import IrDriver
 from modules.latch_driver import LatchDriver
-from modules.robot_bus import RobotBusPort
+from bus.port import RobotBusPort
 from tests.test_node import LIMIT, MODULE, ROBOT, Rig
 
 FUZZ = settings(max_examples=60, deadline=None,

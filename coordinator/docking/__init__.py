@@ -6,6 +6,8 @@ robot's flashed configuration. One file per part:
 
 * :mod:`~coordinator.docking.script`: :class:`Dock`, the task: the phases in
   order, one step a tick, and the safety rules;
+* :mod:`~coordinator.docking.cycle`: :class:`Cycle`, the same round after round
+  (dock, latch, undock, again);
 * :mod:`~coordinator.docking.phase`: what a phase is and what a step returns;
 * :mod:`~coordinator.docking.context`: what the phases share (the task, the
   kinematic model, what was sensed) and their only way out to the bus;
@@ -19,6 +21,7 @@ robot's flashed configuration. One file per part:
 * :mod:`~coordinator.docking.profile`: every tuning constant, per generation.
 """
 
+from coordinator.docking.cycle import Cycle
 from coordinator.docking.script import Dock
 
-__all__ = ["Dock"]
+__all__ = ["Cycle", "Dock"]

@@ -120,7 +120,11 @@ class Dock:
         while not needed <= set(ctx.angles):
             yield                           # the first joint states are on their way
         ctx.hold(needed)                    # a new coordinator stops the motion first
-        resume = ctx.memory.resume_phase()
+        yield from self._phases(ctx.memory.resume_phase())
+
+    def _phases(self, resume: int | None) -> Script:
+        """The task's phases in order, from ``resume`` (None: from the first)."""
+        ctx = self.ctx
         if resume is None or resume <= pb.LONG_RANGE:
             yield from self._drive(LongRange())
         else:
