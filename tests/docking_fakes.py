@@ -384,6 +384,16 @@ def rigs() -> Iterator[Callable[..., Rig]]:
         rig.close()
 
 
+def at_medium_end(rigs: Callable[..., Rig], scenario: str, **options: object) -> Rig:
+    """A rig whose faces are centred at the profile's medium-range end gap (G3: 1 mm)."""
+    rig = rigs(scenario, **options)
+    rig.modules.place(max(rig.ctx.profile.medium_end_gap_m, 0.001))
+    for _ in range(rig.config.state_every_ticks):
+        rig.tick()
+    rig.resume()
+    return rig
+
+
 def run_phase(rig: Rig, phase: Phase, timeout_s: float = 120.0) -> PhaseResult:
     """Step ``phase`` once a control tick (as the script does) until it ends or time runs out."""
     ctx = rig.ctx

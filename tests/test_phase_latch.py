@@ -13,18 +13,14 @@ from coordinator.docking.latch import Latch
 from coordinator.docking.phase import Done, Failed
 from coordinator.docking.short_range import ShortRange
 from physics.parts.geometry import invert, transform
-from tests.docking_fakes import Rig, pressed, rigs, run_phase  # noqa: F401 (rigs: a fixture)
+from tests.docking_fakes import Rig, at_medium_end, pressed, rigs, run_phase  # noqa: F401 (rigs: a fixture)
 
 LATCHED = Done(pb.METHOD_LATCHING, "latched, confirmed by the latch sensors and the IR")
 
 
 def pressed_in(rigs, scenario: str, **options: object) -> Rig:
     """A rig where short range has just ended (G2: latches open, face pressed in)."""
-    rig = rigs(scenario, **options)
-    rig.modules.place(max(rig.ctx.profile.medium_end_gap_m, 0.001))
-    for _ in range(rig.config.state_every_ticks):
-        rig.tick()
-    rig.resume()
+    rig = at_medium_end(rigs, scenario, **options)
     assert isinstance(run_phase(rig, ShortRange()), Done)
     return rig
 

@@ -12,17 +12,7 @@ from bus.proto import polybot_pb2 as pb
 from coordinator.docking.phase import Done, Failed
 from coordinator.docking.short_range import ShortRange
 from physics.parts.geometry import invert, transform
-from tests.docking_fakes import Rig, rigs, run_phase  # noqa: F401 (rigs: a fixture)
-
-
-def at_medium_end(rigs, scenario: str, **options: object) -> Rig:
-    """A rig whose faces are centred at the profile's medium-range end gap (G3: 1 mm)."""
-    rig = rigs(scenario, **options)
-    rig.modules.place(max(rig.ctx.profile.medium_end_gap_m, 0.001))
-    for _ in range(rig.config.state_every_ticks):
-        rig.tick()
-    rig.resume()
-    return rig
+from tests.docking_fakes import Rig, at_medium_end, rigs, run_phase  # noqa: F401 (rigs: a fixture)
 
 
 def relative(rig: Rig, base: np.ndarray) -> list[np.ndarray]:

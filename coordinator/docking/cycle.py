@@ -18,10 +18,7 @@ class Cycle(Dock):
 
     def _run(self) -> Script:
         ctx = self.ctx
-        needed = ctx.model.needed
-        while not needed <= set(ctx.angles):
-            yield                           # the first joint states are on their way
-        ctx.hold(needed)                    # a new coordinator stops the motion first
+        yield from self._start()
         resume = ctx.memory.resume_phase()
         if resume is not None and resume > pb.RELEASE:
             resume = None                   # the last round had ended: a new one

@@ -114,13 +114,17 @@ class Dock:
             ctx.end(result.method, result.why)
             return
 
-    def _run(self) -> Script:
+    def _start(self) -> Script:
+        """Wait for every needed joint's first state, then hold them all where they are."""
         ctx = self.ctx
         needed = ctx.model.needed
         while not needed <= set(ctx.angles):
             yield                           # the first joint states are on their way
         ctx.hold(needed)                    # a new coordinator stops the motion first
-        yield from self._phases(ctx.memory.resume_phase())
+
+    def _run(self) -> Script:
+        yield from self._start()
+        yield from self._phases(self.ctx.memory.resume_phase())
 
     def _phases(self, resume: int | None) -> Script:
         """The task's phases in order, from ``resume`` (None: from the first)."""
