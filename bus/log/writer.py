@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 from bus.errors import LogError
 
@@ -33,6 +33,9 @@ LOSS_BUDGET = 64 * 1024
 reorder window holds (``tests/test_faults.py`` measures it)."""
 HELD_BYTES = 16 * 1024          # the reorder window never holds more than this
 CHUNK_SIZE = LOSS_BUDGET - HELD_BYTES
+INDEXES = IndexType.ATTACHMENT | IndexType.CHUNK | IndexType.METADATA
+"""No per-channel message indexes: the writer keeps one dict of them per chunk until it
+closes, so a long run's recorder grew without bound (readers seek by chunk instead)."""
 REORDER_WINDOW_NS = 2_000_000_000
 """Log time a message may lag the newest one and still be sorted in (lockstep lags <= settle_s)."""
 MAX_HELD = 10_000               # never hold more messages than this, whatever their times
@@ -81,7 +84,7 @@ class LogWriter:
         try:
             self._fh: IO[bytes] = open(self.path, "wb")
             self._writer = Writer(self._fh, chunk_size=chunk_size,
-                                  compression=CompressionType.ZSTD)
+                                  compression=CompressionType.ZSTD, index_types=INDEXES)
             self._writer.start(profile="", library=library)
             for name, values in (metadata or {}).items():
                 self._writer.add_metadata(name, dict(values))
