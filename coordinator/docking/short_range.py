@@ -6,7 +6,9 @@ and short range only presses with the latches open: the wiggles come after
 the latches are allowed to close (paper III-D), in the latch phase. A
 passive (G3) latch is snapped shut by the press itself, so short range
 presses and wiggles (left/right and yaw, in 3-D also up/down and pitch)
-until latched, each retry from where medium range left the face.
+until latched, each retry from where medium range left the face. Pressed in
+but not latched, it gives way to the pins' bores (which pull the plate toward
+its seat) and presses on straight from where the plate settled.
 """
 
 from __future__ import annotations
