@@ -282,7 +282,8 @@ def test_sigkill_of_the_launcher_and_router_every_child_exits_within_5_s(
         t0 = time.monotonic()
         run.proc.kill()
         run.proc.wait()
-        ended = exit_time(children, 10.0)
+        waited = exit_time(children, 10.0)
+        ended = None if waited is None else time.monotonic() - t0    # from the kill
         left = gone(children, 0.0)
     finally:
         run.kill_all()
