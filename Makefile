@@ -20,6 +20,7 @@ test: $(STAMP)
 	$(PY) -m pytest -q
 
 bench: $(STAMP)
+	$(PY) bench/speed_goals.py
 	$(PY) bench/realtime_factor.py
 	$(PY) bench/physics_tick.py
 	$(PY) bench/hardware_figures.py
