@@ -21,7 +21,7 @@ from bus.proto import polybot_pb2 as pb
 from physics.model import ModelIndex
 from physics.optics import AmbientLight, VariationSpec, sample_plate
 from physics.parts.datasheet import datasheet
-from physics.parts.ir_model import intensity_matrix
+from physics.parts.ir_model import PlacedPlate, place, placed_intensity
 from physics.parts.ir_parts import adc
 from physics.scenario import Scenario
 from physics.variation import ModuleHardware
@@ -58,15 +58,22 @@ class LightField:
         self.rng = np.random.default_rng([scenario.seed, _NOISE])
         self.pulses: list[_Pulse] = []
         self._matrices: dict[tuple[tuple[int, int], tuple[int, int]], np.ndarray] = {}
+        self._placed_now: dict[tuple[int, int], PlacedPlate] = {}
         self._plate_body = {key: int(model.site_bodyid[sid]) for key, sid in index.plate_sites.items()}
 
     def _sim_s(self, module: int, local_ns: int) -> float:
         hw = self.hardware[module]
         return (local_ns * 1e-9 - hw.clock_offset_s) / (1.0 + hw.clock_drift_ppm * 1e-6)
 
-    def _pose(self, key: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-        sid = self.index.plate_sites[key]
-        return self.data.site_xpos[sid].copy(), self.data.site_xmat[sid].reshape(3, 3).copy()
+    def _placed(self, key: tuple[int, int]) -> PlacedPlate:
+        """The plate's parts in the world this tick (the poses hold for the whole tick)."""
+        placed = self._placed_now.get(key)
+        if placed is None:
+            sid = self.index.plate_sites[key]
+            placed = place(self.plates[key], self.data.site_xpos[sid].tolist(),
+                           self.data.site_xmat[sid].tolist())
+            self._placed_now[key] = placed
+        return placed
 
     def _occluded(self, emitter_body: int):
         def occluded(p_from: np.ndarray, p_to: np.ndarray) -> bool:
@@ -80,16 +87,26 @@ class LightField:
             return 0 <= hit < dist - 0.003   # 3 mm: the receiving plate itself
         return occluded
 
+    def _in_range(self, emitting: tuple[int, int], receiving: tuple[int, int]) -> bool:
+        """Plate centres within :data:`RANGE_M` (as ``np.linalg.norm`` decides it)."""
+        a = self.data.site_xpos[self.index.plate_sites[emitting]].tolist()
+        b = self.data.site_xpos[self.index.plate_sites[receiving]].tolist()
+        d0, d1, d2 = a[0] - b[0], a[1] - b[1], a[2] - b[2]
+        d2_sum = d0 * d0 + d1 * d1 + d2 * d2
+        # Any summation order is within 1e-15 relative; only a tie needs numpy's own.
+        if abs(d2_sum - RANGE_M * RANGE_M) > 1e-12 * RANGE_M * RANGE_M:
+            return d2_sum <= RANGE_M * RANGE_M
+        return not np.linalg.norm(np.array(a) - np.array(b)) > RANGE_M
+
     def matrix(self, emitting: tuple[int, int], receiving: tuple[int, int]) -> np.ndarray:
         """Intensities (emitters x detectors) from one plate to another, this tick."""
         key = (emitting, receiving)
         m = self._matrices.get(key)
         if m is None:
-            pe, pr = self._pose(emitting), self._pose(receiving)
-            if emitting[0] == receiving[0] or np.linalg.norm(pe[0] - pr[0]) > RANGE_M:
+            if emitting[0] == receiving[0] or not self._in_range(emitting, receiving):
                 m = np.zeros((4, self.plates[receiving].detector_positions.shape[0]))
             else:
-                m = intensity_matrix(self.plates[emitting], pe, self.plates[receiving], pr,
+                m = placed_intensity(self._placed(emitting), self._placed(receiving),
                                      self._occluded(self._plate_body[emitting]))
             self._matrices[key] = m
         return m
@@ -97,6 +114,7 @@ class LightField:
     def begin_tick(self, start_s: float) -> None:
         """Forget the last tick's plate poses and pulses that ended before ``start_s``."""
         self._matrices.clear()
+        self._placed_now.clear()
         self.pulses = [p for p in self.pulses if p.off_s > start_s]
 
     def add_pulses(self, module: int, pulses: list[pb.EmitterPulse]) -> None:
@@ -110,20 +128,27 @@ class LightField:
     def sample(self, module: int, requests: list[pb.SampleRequest]) -> list[pb.PhotoSample]:
         """Read every requested detector of ``module`` at its instant."""
         out: list[pb.PhotoSample] = []
+        hw = self.hardware[module]
+        offset_s, rate = hw.clock_offset_s, 1.0 + hw.clock_drift_ppm * 1e-6
         for face in (0, 1):
-            batch = [r for r in requests if r.face == face
-                     and r.detector < self.plates[(module, face)].detector_positions.shape[0]]
+            receiving = (module, face)
+            n_det = self.plates[receiving].detector_positions.shape[0]
+            batch = [r for r in requests if r.face == face and r.detector < n_det]
             if not batch:
                 continue
-            receiving = (module, face)
-            t = np.array([self._sim_s(module, r.at_local_ns) for r in batch])
+            times = [(r.at_local_ns * 1e-9 - offset_s) / rate for r in batch]   # as _sim_s
+            t = np.array(times)
             det = np.array([r.detector for r in batch])
             level = np.asarray(self.ambient[receiving].level(t), dtype=float).reshape(-1)
+            first, last = min(times), max(times)
             for p in self.pulses:
+                # Dark at every sample, or lit on this module's own plates: it adds nothing.
+                if p.off_s <= first or p.on_s > last or p.module == module:
+                    continue
                 lit = (p.on_s <= t) & (t < p.off_s)
                 if lit.any():
                     level[lit] += self.matrix((p.module, p.face), receiving)[p.emitter, det[lit]]
             sd = np.hypot(self.noise.read_sigma, self.noise.relative_sigma * level)
             counts = adc(level + self.rng.normal(0.0, 1.0, level.shape) * sd)
-            out.extend(pb.PhotoSample(id=r.id, counts=int(c)) for r, c in zip(batch, counts))
+            out.extend(pb.PhotoSample(id=r.id, counts=c) for r, c in zip(batch, counts.tolist()))
         return out

@@ -142,6 +142,7 @@ class AmbientLight:
         self._times: list[float] = []
         self._offsets: list[float] = []   # cumulative step offset after each step time
         self._horizon = 0.0
+        self._arrays: tuple[np.ndarray, np.ndarray] | None = None   # the two lists, as arrays
 
     def _extend(self, until: float) -> None:
         while self._horizon <= until:
@@ -152,6 +153,7 @@ class AmbientLight:
             self._times.append(t)
             self._offsets.append(float(np.clip(prev + jump, lo, hi)))
             self._horizon = t
+            self._arrays = None
 
     def step_times(self, until: float) -> np.ndarray:
         """Times (s) of the ambient steps in ``[0, until]``."""
@@ -169,7 +171,9 @@ class AmbientLight:
         """Ambient level (counts, >= 0) at simulated time(s) ``t`` (s)."""
         t_arr = np.asarray(t, dtype=float)
         self._extend(float(np.max(t_arr)) if t_arr.size else 0.0)
-        idx = np.searchsorted(np.asarray(self._times), t_arr, side="right")
-        offs = np.concatenate([[0.0], self._offsets])[idx]
+        if self._arrays is None:
+            self._arrays = (np.asarray(self._times), np.concatenate([[0.0], self._offsets]))
+        times, offsets = self._arrays
+        offs = offsets[np.searchsorted(times, t_arr, side="right")]
         out = np.maximum(self.base + self.drift(t_arr) + offs, 0.0)
         return float(out) if np.ndim(t) == 0 else out

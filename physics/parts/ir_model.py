@@ -8,9 +8,10 @@ nominal plates (the datasheet); the world (:mod:`physics.light`) calls
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -48,6 +49,14 @@ class PlateOptics:
         return cls(lay, g.model, lay.emitter_positions, lay.emitter_directions,
                    np.ones(lay.n_emitters), lay.detector_positions, lay.detector_directions,
                    np.ones(lay.n_detectors))
+
+    @cached_property
+    def _floats(self) -> tuple:
+        """The part arrays as nested tuples of floats (for :func:`place`)."""
+        return tuple(tuple(map(tuple, a.tolist())) for a in (
+            self.emitter_positions, self.emitter_directions,
+            self.detector_positions, self.detector_directions)) + (
+            tuple(self.emitter_gains.tolist()), tuple(self.detector_gains.tolist()))
 
 
 @lru_cache(maxsize=None)
@@ -113,6 +122,99 @@ def intensity_matrix(emitting: PlateOptics, emitting_pose: Pose,
             b = tuple(batch)
             if occluded(e_pos[b + (e,)], d_pos[b + (d,)]):
                 out[idx] = 0.0
+    return out
+
+
+# --------------------------------------------------------------------------- one pose, plain floats
+
+Vec = tuple[float, float, float]
+
+
+def _dot3(a: Sequence[float], b: Sequence[float]) -> float:
+    """``a . b`` summed as numpy's einsum sums three contiguous terms, ``(a0 b0 + a2 b2) + a1 b1``:
+    so the float path below rounds exactly as :func:`intensity_matrix` does."""
+    return (a[0] * b[0] + a[2] * b[2]) + a[1] * b[1]
+
+
+def _dot3_strided(a: Sequence[float], b: Sequence[float]) -> float:
+    """``a . b`` as einsum sums it when ``a`` is strided (a column of a transform): in order."""
+    return (a[0] * b[0] + a[1] * b[1]) + a[2] * b[2]
+
+
+@dataclass(frozen=True)
+class PlacedPlate:
+    """One plate's parts at one world pose, as plain floats (see :func:`place`)."""
+
+    plate: PlateOptics
+    emitters: tuple[Vec, ...]
+    emitter_directions: tuple[Vec, ...]
+    detectors: tuple[Vec, ...]
+    detector_directions: tuple[Vec, ...]
+    normal: Vec
+
+
+def place(plate: PlateOptics, position: Sequence[float], rotation: Sequence[float]) -> PlacedPlate:
+    """``plate``'s parts in the world for a pose: ``position`` (3) and a row-major
+    rotation (9 floats, like MuJoCo's ``site_xmat``), rounded as :func:`intensity_matrix`."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation
+    rows = ((r00, r01, r02), (r10, r11, r12), (r20, r21, r22))
+    t0, t1, t2 = position
+    e_pos, e_dir, d_pos, d_dir, _, _ = plate._floats
+
+    def points(pts: tuple[Vec, ...]) -> tuple[Vec, ...]:
+        return tuple((_dot3(rows[0], p) + t0, _dot3(rows[1], p) + t1, _dot3(rows[2], p) + t2)
+                     for p in pts)
+
+    def dirs(pts: tuple[Vec, ...]) -> tuple[Vec, ...]:
+        return tuple((_dot3(rows[0], p), _dot3(rows[1], p), _dot3(rows[2], p)) for p in pts)
+
+    return PlacedPlate(plate, points(e_pos), dirs(e_dir), points(d_pos), dirs(d_dir),
+                       (r00, r10, r20))
+
+
+def placed_intensity(emitting: PlacedPlate, receiving: PlacedPlate,
+                     occluded: Occluded | None = None) -> np.ndarray:
+    """:func:`intensity_matrix` for one pose pair, bit for bit, without its per-call numpy.
+
+    Pairs with a plate behind the other are zero without a look at the part
+    curves; the curves (numpy, one call for all lit pairs) see only the rest.
+    """
+    src, dst = emitting.plate, receiving.plate
+    if src.model != dst.model:
+        raise ValueError("emitting and receiving plates use different intensity models")
+    model = src.model
+    e_gain, d_gain = src._floats[4], dst._floats[5]
+    en, dn = emitting.normal, receiving.normal
+    live: list[tuple[int, int]] = []
+    r2s, gains, ce_a, ce_n, cd_a, cd_n = [], [], [], [], [], []
+    for e, (p, a) in enumerate(zip(emitting.emitters, emitting.emitter_directions)):
+        for d, (q, b) in enumerate(zip(receiving.detectors, receiving.detector_directions)):
+            v0, v1, v2 = q[0] - p[0], q[1] - p[1], q[2] - p[2]
+            r2 = (v0 * v0 + v2 * v2) + v1 * v1
+            s = math.sqrt(max(r2, 1e-24))
+            u = (v0 / s, v1 / s, v2 / s)
+            cen = _dot3_strided(en, u)
+            cdn = -_dot3_strided(dn, u)
+            if not (cen > 0 and cdn > 0):
+                continue
+            live.append((e, d))
+            r2s.append(r2)
+            gains.append(e_gain[e] * d_gain[d])
+            ce_a.append(_dot3(a, u))
+            ce_n.append(cen)
+            cd_a.append(-_dot3(b, u))
+            cd_n.append(cdn)
+    out = np.zeros((len(emitting.emitters), len(receiving.detectors)))
+    if not live:
+        return out
+    resp = (model.emitter_response(np.array(ce_a), np.array(ce_n))
+            * model.detector_response(np.array(cd_a), np.array(cd_n)))
+    vals = model.gain * np.array(gains) * resp / (np.array(r2s) + model.near_radius ** 2)
+    for (e, d), val in zip(live, vals.tolist()):
+        if val != 0.0 and not (occluded is not None
+                               and occluded(np.array(emitting.emitters[e]),
+                                            np.array(receiving.detectors[d]))):
+            out[e, d] = val
     return out
 
 
