@@ -24,6 +24,7 @@ from bus.proto import polybot_pb2 as pb
 from physics.connector import Connector, ConnectorStatus
 from physics.latch import SmaLatch, make_latch
 from physics.model import ModelIndex, mount_weld_name
+from physics.parts.geometry import within
 from physics.parts.ir_model import intensity_matrix
 from physics.parts.mating import PlatePose, mated_rotation, mating_error
 from physics.pins import CaptureModel, PinState
@@ -124,9 +125,9 @@ class ConnectorBank:
         reach = self.capture.params.pin_length_m + NEAR_LATERAL_M
         for pair in self.pairs:
             c = pair.connector
-            pa = self.data.site_xpos[self.index.plate_sites[pair.a]]
-            pb_ = self.data.site_xpos[self.index.plate_sites[pair.b]]
-            if c.connected or c.held or np.linalg.norm(pa - pb_) <= reach:
+            if c.connected or c.held or within(
+                    self.data.site_xpos[self.index.plate_sites[pair.a]].tolist(),
+                    self.data.site_xpos[self.index.plate_sites[pair.b]].tolist(), reach):
                 errors[id(pair)] = mating_error(self._pose(pair.a), self._pose(pair.b))
         for pair in sorted((p for p in self.pairs if id(p) in errors),
                            key=lambda p: errors[id(p)].gap_m):
@@ -223,9 +224,9 @@ class ConnectorBank:
         """
         out = []
         for face in (0, 1):
-            st = self.latches[(module, face)].status
-            reading = (round(float(st.position), 4), round(float(st.temperature_c), 2),
-                       self.currents[(module, face)], bool(st.engaged))
+            latch = self.latches[(module, face)]
+            reading = (round(float(latch.position), 4), round(float(latch.wire.temperature_c), 2),
+                       self.currents[(module, face)], bool(latch.engaged))
             if self._sent.get((module, face)) == reading:
                 continue
             self._sent[(module, face)] = reading

@@ -21,6 +21,7 @@ from bus.proto import polybot_pb2 as pb
 from physics.model import ModelIndex
 from physics.optics import AmbientLight, VariationSpec, sample_plate
 from physics.parts.datasheet import datasheet
+from physics.parts.geometry import within
 from physics.parts.ir_model import PlacedPlate, place, placed_intensity
 from physics.parts.ir_parts import adc
 from physics.scenario import Scenario
@@ -87,23 +88,15 @@ class LightField:
             return 0 <= hit < dist - 0.003   # 3 mm: the receiving plate itself
         return occluded
 
-    def _in_range(self, emitting: tuple[int, int], receiving: tuple[int, int]) -> bool:
-        """Plate centres within :data:`RANGE_M` (as ``np.linalg.norm`` decides it)."""
-        a = self.data.site_xpos[self.index.plate_sites[emitting]].tolist()
-        b = self.data.site_xpos[self.index.plate_sites[receiving]].tolist()
-        d0, d1, d2 = a[0] - b[0], a[1] - b[1], a[2] - b[2]
-        d2_sum = d0 * d0 + d1 * d1 + d2 * d2
-        # Any summation order is within 1e-15 relative; only a tie needs numpy's own.
-        if abs(d2_sum - RANGE_M * RANGE_M) > 1e-12 * RANGE_M * RANGE_M:
-            return d2_sum <= RANGE_M * RANGE_M
-        return not np.linalg.norm(np.array(a) - np.array(b)) > RANGE_M
-
     def matrix(self, emitting: tuple[int, int], receiving: tuple[int, int]) -> np.ndarray:
         """Intensities (emitters x detectors) from one plate to another, this tick."""
         key = (emitting, receiving)
         m = self._matrices.get(key)
         if m is None:
-            if emitting[0] == receiving[0] or not self._in_range(emitting, receiving):
+            sites = self.index.plate_sites
+            if emitting[0] == receiving[0] or not within(
+                    self.data.site_xpos[sites[emitting]].tolist(),
+                    self.data.site_xpos[sites[receiving]].tolist(), RANGE_M):
                 m = np.zeros((4, self.plates[receiving].detector_positions.shape[0]))
             else:
                 m = placed_intensity(self._placed(emitting), self._placed(receiving),

@@ -348,8 +348,9 @@ class WeldManager:
         i = self.eq_id(name)
         if not self.data.eq_active[i]:
             return 0.0
-        rows = np.flatnonzero((self.data.efc_type == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
-                              & (self.data.efc_id == i))
+        ne = int(self.data.ne)   # MuJoCo puts the equality rows first: the first ne
+        rows = np.flatnonzero((self.data.efc_type[:ne] == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
+                              & (self.data.efc_id[:ne] == i))
         if rows.size < 3:
             return 0.0
         return float(self.data.efc_force[rows[:3]] @ normal)

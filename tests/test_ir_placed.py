@@ -12,7 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from physics.optics import VariationSpec, sample_plate
-from physics.parts.geometry import transform
+from physics.parts.datasheet import datasheet
+from physics.parts.geometry import transform, within
 from physics.parts.ir_model import _dot3, _dot3_strided, intensity_matrix, place, placed_intensity
 from physics.parts.mating import mated_transform
 
@@ -69,3 +70,32 @@ def test_dot3_strided_sums_as_einsum_on_a_column(a, b):
     column = np.zeros((4, 4))
     column[:3, 0] = a
     assert _dot3_strided(a, b) == float(np.einsum("k,k->", column[:3, 0], np.array(b)))
+
+
+@settings(max_examples=500, deadline=None)
+@given(gen=st.sampled_from(["G2", "G3"]), cos_axis=st.floats(-1.0, 1.0),
+       cos_normal=st.floats(-1.0, 1.0))
+def test_dark_parts_respond_with_zero(gen, cos_axis, cos_normal):
+    model = datasheet(gen).ir.optics.model
+    a, n = np.array([cos_axis]), np.array([cos_normal])
+    for response in (model.emitter_response, model.detector_response):
+        if model.dark(cos_axis, cos_normal):
+            assert response(a, n)[0] == 0.0
+
+
+def test_a_part_behind_its_plate_is_dark():
+    for gen in ("G2", "G3"):
+        assert datasheet(gen).ir.optics.model.dark(0.5, -0.1)
+        assert not datasheet(gen).ir.optics.model.dark(1.0, 1.0)
+
+
+points = st.tuples(*[st.floats(-1.0, 1.0)] * 3)
+
+
+@settings(max_examples=500, deadline=None)
+@given(a=points, b=points, limit=st.floats(0.0, 2.0), on_edge=st.booleans())
+def test_within_decides_as_numpy_norm(a, b, limit, on_edge):
+    if on_edge:   # the boundary itself, where rounding decides
+        limit = float(np.linalg.norm(np.array(a) - np.array(b)))
+        limit = float(np.nextafter(limit, limit + (1 if a[0] > 0 else -1)))
+    assert within(a, b, limit) == bool(np.linalg.norm(np.array(a) - np.array(b)) <= limit)

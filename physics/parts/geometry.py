@@ -118,6 +118,19 @@ def as_transform(pose: Pose) -> np.ndarray:
     return out
 
 
+def within(a: Sequence[float], b: Sequence[float], limit: float) -> bool:
+    """``np.linalg.norm(a - b) <= limit`` for two 3-vectors, decided as numpy decides it.
+
+    Plain floats (no numpy call) away from the boundary, where any order of
+    summation gives the same answer; numpy's own norm within 1e-12 of it.
+    """
+    d0, d1, d2 = a[0] - b[0], a[1] - b[1], a[2] - b[2]
+    squared, bound = d0 * d0 + d1 * d1 + d2 * d2, limit * limit
+    if abs(squared - bound) > 1e-12 * bound:
+        return squared <= bound
+    return bool(np.linalg.norm(np.asarray(a, dtype=float) - np.asarray(b, dtype=float)) <= limit)
+
+
 def wrap_angle(angle: float) -> float:
     """``angle`` wrapped to [-pi, pi)."""
     return (angle + math.pi) % (2 * math.pi) - math.pi

@@ -176,8 +176,9 @@ def placed_intensity(emitting: PlacedPlate, receiving: PlacedPlate,
                      occluded: Occluded | None = None) -> np.ndarray:
     """:func:`intensity_matrix` for one pose pair, bit for bit, without its per-call numpy.
 
-    Pairs with a plate behind the other are zero without a look at the part
-    curves; the curves (numpy, one call for all lit pairs) see only the rest.
+    Pairs that the models' float test finds dark (a plate behind the other, a
+    part facing away or shaded by its recess) are zero without numpy; the part
+    curves (numpy, one call for all lit pairs) see only the rest.
     """
     src, dst = emitting.plate, receiving.plate
     if src.model != dst.model:
@@ -197,12 +198,15 @@ def placed_intensity(emitting: PlacedPlate, receiving: PlacedPlate,
             cdn = -_dot3_strided(dn, u)
             if not (cen > 0 and cdn > 0):
                 continue
+            cea, cda = _dot3(a, u), -_dot3(b, u)
+            if model.dark(cea, cen) or model.dark(cda, cdn):
+                continue
             live.append((e, d))
             r2s.append(r2)
             gains.append(e_gain[e] * d_gain[d])
-            ce_a.append(_dot3(a, u))
+            ce_a.append(cea)
             ce_n.append(cen)
-            cd_a.append(-_dot3(b, u))
+            cd_a.append(cda)
             cd_n.append(cdn)
     out = np.zeros((len(emitting.emitters), len(receiving.detectors)))
     if not live:

@@ -196,6 +196,15 @@ class LensedRecessedModel:
         vignette = _smoothstep((t_cut - tan_n) / (t_cut - t_open))
         return np.where((cos_normal > 0) & (cos_axis > 0), lobe * vignette, 0.0)
 
+    def dark(self, cos_axis: float, cos_normal: float) -> bool:
+        """True when :meth:`_part` is exactly zero for these cosines (a float test, no numpy):
+        behind the plate, facing away, or fully shaded by the recess."""
+        if not (cos_normal > 0 and cos_axis > 0):
+            return True
+        c = min(max(cos_normal, 1e-12), 1.0)
+        tan_n = math.sqrt(max(1.0 - c * c, 0.0)) / c
+        return math.tan(self.recess_cut) - tan_n <= 0.0   # the smoothstep's argument <= 0
+
     def emitter_response(self, cos_axis: np.ndarray, cos_normal: np.ndarray) -> np.ndarray:
         """Lobe about the emitter's axis times the recess vignetting (see class doc)."""
         return self._part(cos_axis, cos_normal)
@@ -225,6 +234,12 @@ class LambertianModel:
     near_radius: float = 0.003
     """m. Assumed: the parts' size and shallow seating; keeps the reading finite after
     docking (paper IV: the IR parts see each other "even after docking")."""
+
+    def dark(self, cos_axis: float, cos_normal: float) -> bool:
+        """True when a part's response is exactly zero for these cosines (a float test):
+        behind the plate, or (for a positive order) facing away."""
+        return not cos_normal > 0 or (cos_axis <= 0 and min(self.emitter_order,
+                                                            self.detector_order) > 0)
 
     def emitter_response(self, cos_axis: np.ndarray, cos_normal: np.ndarray) -> np.ndarray:
         """``cos(theta)^emitter_order`` about the emitter's axis, zero behind the plate."""
