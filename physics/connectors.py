@@ -25,7 +25,7 @@ from physics.connector import Connector, ConnectorStatus
 from physics.latch import SmaLatch, make_latch
 from physics.model import ModelIndex, mount_weld_name
 from physics.parts.geometry import within
-from physics.parts.ir_model import intensity_matrix
+from physics.parts.ir_model import PlacedPlate, place, placed_intensity
 from physics.parts.mating import PlatePose, mated_rotation, mating_error
 from physics.pins import CaptureModel, PinState
 from physics.plates import Plate, bolted_pairs, candidate_pairs, plate_body, plate_site
@@ -208,10 +208,12 @@ class ConnectorBank:
             torque = k_rot * angle_axis + c_rot * rate[3:]
             for site, sign in ((sb, 1.0), (sa, -1.0)):
                 body = int(self.model.site_bodyid[site])
-                arm = self.data.site_xpos[site] - self.data.xipos[body]
+                a0, a1, a2 = (self.data.site_xpos[site] - self.data.xipos[body]).tolist()
                 f = sign * force
+                f0, f1, f2 = f.tolist()
+                arm_x_f = np.array([a1 * f2 - a2 * f1, a2 * f0 - a0 * f2, a0 * f1 - a1 * f0])
                 self.data.xfrc_applied[body, :3] += f
-                self.data.xfrc_applied[body, 3:] += sign * torque + np.cross(arm, f)
+                self.data.xfrc_applied[body, 3:] += sign * torque + arm_x_f   # as np.cross
                 self._pushed.add(body)
         if not self.guided:
             self._guide_prev.clear()
@@ -255,13 +257,16 @@ class ConnectorBank:
         for msg in messages:
             sender = (module, msg.face)
             for other in self._touching(sender):
-                ps, po = self._pose(sender), self._pose(other)
-                light = intensity_matrix(self.optics[sender], (ps.position, ps.rotation),
-                                         self.optics[other], (po.position, po.rotation))
+                light = placed_intensity(self._placed(sender), self._placed(other))
                 detector = int(np.argmax(light[0]))  # the message rides on emitter 0
                 out.setdefault(other[0], []).append(
                     pb.IrMessage(face=other[1], payload=bytes(msg.payload[:4]), detector=detector))
         return out
+
+    def _placed(self, plate: Plate) -> PlacedPlate:
+        sid = self.index.plate_sites[plate]
+        return place(self.optics[plate], self.data.site_xpos[sid].tolist(),
+                     self.data.site_xmat[sid].tolist())
 
     def _touching(self, sender: Plate) -> list[Plate]:
         """Plates that hear ``sender``: bolted to it in its chain, connected, or within a few mm."""

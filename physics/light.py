@@ -59,6 +59,7 @@ class LightField:
         self.rng = np.random.default_rng([scenario.seed, _NOISE])
         self.pulses: list[_Pulse] = []
         self._matrices: dict[tuple[tuple[int, int], tuple[int, int]], np.ndarray] = {}
+        self._ray_geom = np.array([-1], dtype=np.int32)   # mj_ray's hit geom (unused)
         self._placed_now: dict[tuple[int, int], PlacedPlate] = {}
         self._plate_body = {key: int(model.site_bodyid[sid]) for key, sid in index.plate_sites.items()}
 
@@ -82,9 +83,8 @@ class LightField:
             dist = float(np.linalg.norm(vec))
             if dist < 1e-6:
                 return False
-            geom = np.array([-1], dtype=np.int32)
             hit = mujoco.mj_ray(self.model, self.data, p_from, vec / dist, None, 1,
-                                emitter_body, geom)
+                                emitter_body, self._ray_geom)
             return 0 <= hit < dist - 0.003   # 3 mm: the receiving plate itself
         return occluded
 

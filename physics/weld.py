@@ -167,13 +167,14 @@ def normal_force_between(model: mujoco.MjModel, data: mujoco.MjData,
     """
     g1, g2 = set(int(g) for g in geoms1), set(int(g) for g in geoms2)
     total = 0.0
+    if data.ncon == 0:
+        return total
     f6 = np.zeros(6)
-    for i in range(data.ncon):
-        c = data.contact[i]
-        if c.efc_address < 0:
-            continue
-        a, b = int(c.geom[0]), int(c.geom[1])
-        if (a in g1 and b in g2) or (a in g2 and b in g1):
+    contacts = data.contact
+    # Contacts in index order, as a loop over data.contact would take them.
+    for i, (a, b), efc in zip(range(data.ncon), contacts.geom.tolist(),
+                              contacts.efc_address.tolist()):
+        if efc >= 0 and ((a in g1 and b in g2) or (a in g2 and b in g1)):
             mujoco.mj_contactForce(model, data, i, f6)
             total += float(f6[0])
     return total

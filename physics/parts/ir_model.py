@@ -185,20 +185,24 @@ def placed_intensity(emitting: PlacedPlate, receiving: PlacedPlate,
         raise ValueError("emitting and receiving plates use different intensity models")
     model = src.model
     e_gain, d_gain = src._floats[4], dst._floats[5]
-    en, dn = emitting.normal, receiving.normal
+    en0, en1, en2 = emitting.normal
+    dn0, dn1, dn2 = receiving.normal
     live: list[tuple[int, int]] = []
     r2s, gains, ce_a, ce_n, cd_a, cd_n = [], [], [], [], [], []
+    # The dot products are _dot3 (directions) and _dot3_strided (normals), written out.
     for e, (p, a) in enumerate(zip(emitting.emitters, emitting.emitter_directions)):
+        p0, p1, p2 = p
         for d, (q, b) in enumerate(zip(receiving.detectors, receiving.detector_directions)):
-            v0, v1, v2 = q[0] - p[0], q[1] - p[1], q[2] - p[2]
+            v0, v1, v2 = q[0] - p0, q[1] - p1, q[2] - p2
             r2 = (v0 * v0 + v2 * v2) + v1 * v1
             s = math.sqrt(max(r2, 1e-24))
-            u = (v0 / s, v1 / s, v2 / s)
-            cen = _dot3_strided(en, u)
-            cdn = -_dot3_strided(dn, u)
+            u0, u1, u2 = v0 / s, v1 / s, v2 / s
+            cen = (en0 * u0 + en1 * u1) + en2 * u2
+            cdn = -((dn0 * u0 + dn1 * u1) + dn2 * u2)
             if not (cen > 0 and cdn > 0):
                 continue
-            cea, cda = _dot3(a, u), -_dot3(b, u)
+            cea = (a[0] * u0 + a[2] * u2) + a[1] * u1
+            cda = -((b[0] * u0 + b[2] * u2) + b[1] * u1)
             if model.dark(cea, cen) or model.dark(cda, cdn):
                 continue
             live.append((e, d))
