@@ -12,6 +12,7 @@ own part errors; MuJoCo ray casts decide occlusion by other geometry.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import mujoco
@@ -80,7 +81,7 @@ class LightField:
     def _occluded(self, emitter_body: int):
         def occluded(p_from: np.ndarray, p_to: np.ndarray) -> bool:
             vec = p_to - p_from
-            dist = float(np.linalg.norm(vec))
+            dist = math.sqrt(float(vec.dot(vec)))   # np.linalg.norm's own formula
             if dist < 1e-6:
                 return False
             hit = mujoco.mj_ray(self.model, self.data, p_from, vec / dist, None, 1,

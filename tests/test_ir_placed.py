@@ -99,3 +99,13 @@ def test_within_decides_as_numpy_norm(a, b, limit, on_edge):
         limit = float(np.linalg.norm(np.array(a) - np.array(b)))
         limit = float(np.nextafter(limit, limit + (1 if a[0] > 0 else -1)))
     assert within(a, b, limit) == bool(np.linalg.norm(np.array(a) - np.array(b)) <= limit)
+
+
+@settings(max_examples=300, deadline=None)
+@given(gen=st.sampled_from(["G2", "G3"]),
+       cosines=st.lists(st.tuples(*[st.floats(-1.0, 1.0)] * 4), min_size=1, max_size=16))
+def test_pair_response_is_the_product_of_the_parts(gen, cosines):
+    model = datasheet(gen).ir.optics.model
+    ea, en, da, dn = (np.array(c) for c in zip(*cosines))
+    product = model.emitter_response(ea, en) * model.detector_response(da, dn)
+    assert np.array_equal(model.pair_response(ea, en, da, dn), product)

@@ -215,8 +215,7 @@ def placed_intensity(emitting: PlacedPlate, receiving: PlacedPlate,
     out = np.zeros((len(emitting.emitters), len(receiving.detectors)))
     if not live:
         return out
-    resp = (model.emitter_response(np.array(ce_a), np.array(ce_n))
-            * model.detector_response(np.array(cd_a), np.array(cd_n)))
+    resp = model.pair_response(np.array(ce_a), np.array(ce_n), np.array(cd_a), np.array(cd_n))
     vals = model.gain * np.array(gains) * resp / (np.array(r2s) + model.near_radius ** 2)
     for (e, d), val in zip(live, vals.tolist()):
         if val != 0.0 and not (occluded is not None

@@ -209,6 +209,14 @@ class LensedRecessedModel:
         """Lobe about the emitter's axis times the recess vignetting (see class doc)."""
         return self._part(cos_axis, cos_normal)
 
+    def pair_response(self, e_axis: np.ndarray, e_normal: np.ndarray,
+                      d_axis: np.ndarray, d_normal: np.ndarray) -> np.ndarray:
+        """``emitter_response(e_axis, e_normal) * detector_response(d_axis, d_normal)`` of 1-D
+        arrays, in one pass of the (same) part curve over both."""
+        both = self._part(np.concatenate((e_axis, d_axis)), np.concatenate((e_normal, d_normal)))
+        n = len(e_axis)
+        return both[:n] * both[n:]
+
     def detector_response(self, cos_axis: np.ndarray, cos_normal: np.ndarray) -> np.ndarray:
         """Lobe about the receiver's axis times the recess vignetting (see class doc)."""
         return self._part(cos_axis, cos_normal)
@@ -250,6 +258,11 @@ class LambertianModel:
         """``cos(theta)^detector_order`` about the detector's axis, zero behind the plate."""
         c = np.clip(cos_axis, 0.0, 1.0)
         return np.where(cos_normal > 0, c ** self.detector_order, 0.0)
+
+    def pair_response(self, e_axis: np.ndarray, e_normal: np.ndarray,
+                      d_axis: np.ndarray, d_normal: np.ndarray) -> np.ndarray:
+        """``emitter_response(e_axis, e_normal) * detector_response(d_axis, d_normal)``."""
+        return self.emitter_response(e_axis, e_normal) * self.detector_response(d_axis, d_normal)
 
 
 IntensityModel = LensedRecessedModel | LambertianModel
