@@ -20,13 +20,14 @@ import logging
 import sys
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from google.protobuf.message import Message
 
-from bus.catalogue import (SCHEMA_VERSION, SENSE, SIM_STATUS, TRUTH, decode,
+from bus.catalogue import (SCHEMA_VERSION, SENSE, SIM_STATUS, TRUTH, Topic, decode,
                            file_descriptor_set, liveliness_key, topic_of_key)
 from bus.errors import LogError, MalformedMessage, PolybotError
 from bus.log.reader import ChannelInfo, LogInfo, LogReader, open_polybot_log
@@ -44,10 +45,25 @@ RAW_ENCODING = "application/octet-stream"
 METADATA_NAME = "polybot"
 MAX_UNKNOWN_KEYS = 256   # raw channels (keys outside the catalogue, malformed); then counted
 MAX_CHANNELS = 8192      # the catalogue's keys: a flood of made-up module ids is counted
+QUEUE_MESSAGES = 4096    # received, not yet written: past it, the receive thread waits
 MALFORMED_SUFFIX = "/malformed"
 CLOCKS = (SENSE, TRUTH, SIM_STATUS)   # the physics server's: their stamps are the sim clock
 LOG_DESCRIPTION = "logs/recorder-description.json"
 """Where a run folder keeps the recorder's ``--describe`` file."""
+
+
+DERIVED = {"plane": "viz", "derived": "true"}
+
+
+@dataclass(frozen=True)
+class _Route:
+    """How one key of the catalogue is logged (worked out once, on its first message)."""
+
+    topic: Topic
+    schema: SchemaRef
+    metadata: dict[str, str]
+    clock: bool          # the physics server's: its stamps move the clock
+    derives: bool        # the 3-D scene is derived from it
 
 
 @dataclass
@@ -84,6 +100,10 @@ class LogDescription:
                            "it") from None
 
 
+def _is_clock(topic: Topic) -> bool:
+    return any(topic is c for c in CLOCKS)
+
+
 class McapLog:
     """Writes polybot messages, and the 3-D scene derived from them, into one MCAP file."""
 
@@ -106,7 +126,7 @@ class McapLog:
         # What arrived malformed (kept in the log as sent: it is evidence), by topic and reason.
         self.malformed: Counter[tuple[str, str]] = Counter()
         self._unknown: set[str] = set()    # raw channels: keys outside the catalogue, malformed
-        self._keys: set[str] = set()       # the catalogue's keys given a channel
+        self._routes: dict[str, _Route] = {}   # the catalogue's keys given a channel
         self._newest = 0
         self._clock = 0                    # the physics server's newest stamp: its clock
 
@@ -127,27 +147,32 @@ class McapLog:
         """Why the file could not be written (empty: it could)."""
         return self._writer.error
 
-    def write(self, key: str, payload: bytes) -> None:
-        """Log one message at its header stamp.
+    def write(self, key: str, payload: bytes) -> Message | None:
+        """Log one message at its header stamp; the decoded message, if it was logged as one.
 
         A message that fails the catalogue's checks is kept as evidence, on its
         key's ``/malformed`` channel (raw bytes, no schema, at the newest stamp
         so far), so that every reader of the key's own channel can decode what it
         finds there; so is one stamped beyond the reorder window past the
-        physics server's clock (its newest sense, truth or status). Keys outside the catalogue get a raw channel each, up to
-        :data:`MAX_UNKNOWN_KEYS`; a flood of channels is counted, not logged.
+        physics server's clock (its newest sense, truth or status). Keys outside
+        the catalogue get a raw channel each, up to :data:`MAX_UNKNOWN_KEYS`; a
+        flood of channels is counted, not logged.
         """
-        topic = topic_of_key(key)
-        if topic is None:
-            self._write_raw(key, payload, ("unknown", "unlogged"))
-            return
+        route = self._routes.get(key)
+        if route is None:
+            topic = topic_of_key(key)
+            if topic is None:
+                self._write_raw(key, payload, ("unknown", "unlogged"))
+                return None
+        else:
+            topic = route.topic
         try:
             msg = decode(topic, payload)
         except MalformedMessage as err:
             with self._lock:
                 self.malformed[(err.topic, err.reason.split(" ", 1)[0])] += 1
             self._write_raw(key + MALFORMED_SUFFIX, payload, (topic.name, "unlogged"))
-            return
+            return None
         stamp = msg.header.stamp_ns
         if stamp > self._clock + REORDER_WINDOW_NS:
             # Stamped far past the physics server's clock: forged or broken. Logged at its
@@ -155,32 +180,40 @@ class McapLog:
             with self._lock:
                 self.malformed[(topic.name, "future")] += 1
             self._write_raw(key + MALFORMED_SUFFIX, payload, (topic.name, "unlogged"))
-            return
+            return None
         with self._lock:
-            self._newest = max(self._newest, stamp)
-            if topic in CLOCKS:
-                self._clock = max(self._clock, stamp)
-            if key not in self._keys and len(self._keys) >= MAX_CHANNELS:
-                self.malformed[(topic.name, "unlogged")] += 1
-                return
-            self._keys.add(key)
-        schema = SchemaRef(topic.schema_name, "protobuf", self._polybot.data)
-        self._writer.write(key, stamp + self.offset_ns, payload, "protobuf", schema,
-                           {"plane": topic.plane.value, "topic": topic.name})
-        if self._scene is not None and topic in SceneDeriver.INPUTS:
+            if stamp > self._newest:
+                self._newest = stamp
+            if (route.clock if route else _is_clock(topic)) and stamp > self._clock:
+                self._clock = stamp
+            if route is None:
+                if len(self._routes) >= MAX_CHANNELS:
+                    self.malformed[(topic.name, "unlogged")] += 1
+                    return None
+                route = self._routes[key] = self._route(topic)
+        self._writer.write(key, stamp + self.offset_ns, payload, "protobuf", route.schema,
+                           route.metadata)
+        if route.derives:
             with self._lock:                    # the deriver keeps state (the mission's)
-                derived = self._scene.derive(topic, msg)
+                derived = self._scene.derive(topic, msg)  # type: ignore[union-attr]
             for dkey, dmsg in derived:
                 cls = type(dmsg)
                 ref = self._derived.get(cls) or self._derived.setdefault(cls, protobuf_schema(cls))
                 self._writer.write(dkey, stamp + self.offset_ns, dmsg.SerializeToString(),
-                                   "protobuf", ref, {"plane": "viz", "derived": "true"})
+                                   "protobuf", ref, DERIVED)
+        return msg
+
+    def _route(self, topic: Topic) -> _Route:
+        return _Route(topic, SchemaRef(topic.schema_name, "protobuf", self._polybot.data),
+                      {"plane": topic.plane.value, "topic": topic.name},
+                      _is_clock(topic),
+                      self._scene is not None and any(topic is t for t in SceneDeriver.INPUTS))
 
     def _write_raw(self, key: str, payload: bytes, unlogged: tuple[str, str]) -> None:
         with self._lock:
             if key not in self._unknown and len(self._unknown) >= MAX_UNKNOWN_KEYS:
                 self.malformed[unlogged] += 1
-                return
+                return None
             self._unknown.add(key)
             stamp = self._newest
         self._writer.write(key, stamp + self.offset_ns, payload, RAW_ENCODING)
@@ -189,37 +222,96 @@ class McapLog:
         self._writer.close()
 
 
-class RecorderRuntime:
-    """Subscribes to everything under ``polybot/<robot>/`` and writes it down."""
+class _Inbox:
+    """What the receive thread hands the writer thread: bounded, taken in batches."""
 
-    def __init__(self, node: Node, path: Path, description: LogDescription | None = None) -> None:
+    def __init__(self, limit: int) -> None:
+        self._items: deque[tuple[str, bytes]] = deque()
+        self._ready = threading.Condition()
+        self._limit = limit
+        self._closed = False
+
+    def put(self, key: str, payload: bytes) -> None:
+        """Queue one sample; waits while the queue is full (the link waits with it)."""
+        with self._ready:
+            while len(self._items) >= self._limit and not self._closed:
+                self._ready.wait()
+            self._items.append((key, payload))
+            if len(self._items) == 1:
+                self._ready.notify_all()
+
+    def take(self) -> list[tuple[str, bytes]]:
+        """Everything queued, once there is something; empty once closed and drained."""
+        with self._ready:
+            while not self._items and not self._closed:
+                self._ready.wait()
+            batch = list(self._items)
+            self._items.clear()
+            self._ready.notify_all()
+            return batch
+
+    def close(self) -> None:
+        with self._ready:
+            self._closed = True
+            self._ready.notify_all()
+
+
+class RecorderRuntime:
+    """Subscribes to everything under ``polybot/<robot>/`` and writes it down.
+
+    One wildcard subscription of raw samples; the receive thread only queues
+    them (at most :data:`QUEUE_MESSAGES`), so that the link is not held while
+    the log is written: a writer thread of its own decodes, logs and derives
+    the scene in arrival order. ``on_truth(stamp_ns)`` is called on the
+    receive thread for every ground truth (a following clock's mark).
+    """
+
+    def __init__(self, node: Node, path: Path, description: LogDescription | None = None,
+                 on_truth: Callable[[int], None] | None = None) -> None:
         self.node = node
         self.log = McapLog(path, node.robot, description)
         self.finished = threading.Event()
         self.failed = threading.Event()
         """The log could not be written (a full disk): the recorder gives up, saying why."""
         self.last_message = time.monotonic()
+        self._truth_key = TRUTH.key(node.robot)
+        self._on_truth = on_truth
+        self._inbox = _Inbox(QUEUE_MESSAGES)
+        self._writer = threading.Thread(target=self._write_all, name="recorder-writer",
+                                        daemon=True)
+        self._writer.start()
         node.subscribe_raw(f"polybot/{node.robot}/**", self._on_sample)
-        node.subscribe(SIM_STATUS, self._on_status)
         self.token = node.token(liveliness_key(node.robot, "recorder", 0))
 
     def _on_sample(self, key: str, payload: bytes) -> None:
         self.last_message = time.monotonic()
-        try:
-            self.log.write(key, payload)
-        except LogError as err:
-            log.error("%s: the log ends here", err)
-            self.failed.set()
+        if self._on_truth is not None and key == self._truth_key:
+            try:
+                self._on_truth(decode(TRUTH, payload).header.stamp_ns)
+            except MalformedMessage:
+                pass                        # the writer keeps it as evidence and counts it
+        self._inbox.put(key, payload)
 
-    def _on_status(self, status: pb.SimStatus, key: str) -> None:
-        if status.state == pb.SIM_FINISHED:
-            self.finished.set()
+    def _write_all(self) -> None:
+        while batch := self._inbox.take():
+            for key, payload in batch:
+                try:
+                    msg = self.log.write(key, payload)
+                except LogError as err:         # once: later ones are counted unwritten
+                    log.error("%s: the log ends here", err)
+                    self.failed.set()
+                    continue
+                if isinstance(msg, pb.SimStatus) and msg.state == pb.SIM_FINISHED:
+                    self.finished.set()
 
     @property
     def error(self) -> str:
         return self.log.error
 
     def close(self) -> None:
+        """Write what is queued, then close the log (call after the node is closed)."""
+        self._inbox.close()
+        self._writer.join()
         try:
             self.log.close()
         except LogError as err:
@@ -264,9 +356,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"polybot-recorder: {err}", file=sys.stderr)
         return 2
     node = Node(transport, args.robot, 0, inline=True, name="recorder")
-    node.subscribe(TRUTH, lambda truth, key: clock.mark(truth.header.stamp_ns))
     try:
-        recorder = RecorderRuntime(node, args.out, description)
+        recorder = RecorderRuntime(node, args.out, description, on_truth=clock.mark)
     except LogError as err:
         node.close()
         print(f"polybot-recorder: {err}", file=sys.stderr)

@@ -22,7 +22,6 @@ from foxglove_schemas_protobuf.CubePrimitive_pb2 import CubePrimitive
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.Log_pb2 import Log
-from foxglove_schemas_protobuf.Pose_pb2 import Pose
 from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
@@ -83,11 +82,6 @@ def _stamp(ns: int) -> Timestamp:
     return Timestamp(seconds=ns // 1_000_000_000, nanos=ns % 1_000_000_000)
 
 
-def _pose(p: pb.PlatePose) -> Pose:
-    return Pose(position=Vector3(x=p.px, y=p.py, z=p.pz),
-                orientation=Quaternion(w=p.qw, x=p.qx, y=p.qy, z=p.qz))
-
-
 class SceneDeriver:
     """Turns polybot messages into Foxglove's: ``derive`` returns (key, message) pairs.
 
@@ -104,6 +98,10 @@ class SceneDeriver:
     def __init__(self, robot: str, plate_m: float, offset_ns: int = 0) -> None:
         self.robot, self.plate_m, self.offset_ns = robot, plate_m, offset_ns
         self._mission_state = -1
+        self._size = Vector3(x=PLATE_THICKNESS_M, y=plate_m, z=plate_m)
+        self._keys = {prefix: (viz_key(robot, f"{prefix}/tf"), viz_key(robot, f"{prefix}/scene"))
+                      for prefix in ("truth", "belief")}
+        self._frame_cache: dict[str, tuple[tuple[tuple[int, int], ...], list[str]]] = {}
 
     def derive(self, topic: Topic, msg: Message) -> list[tuple[str, Message]]:
         stamp = _stamp(msg.header.stamp_ns + self.offset_ns)
@@ -121,23 +119,41 @@ class SceneDeriver:
 
     def _boxes(self, prefix: str, plates: list[tuple[pb.PlatePose, Color]], stamp: Timestamp
                ) -> list[tuple[str, Message]]:
-        tf, scene, seen = FrameTransforms(), SceneUpdate(), set()
-        for plate, colour in plates:
-            frame = plate_frame(prefix, plate.module_id, plate.face)
-            while frame in seen:                      # module 0: several fixed frames
+        tf, scene = FrameTransforms(), SceneUpdate()
+        size, keys = self._size, self._keys[prefix]
+        for frame, (plate, colour) in zip(self._frames(prefix, plates), plates):
+            px, py, pz = plate.px, plate.py, plate.pz
+            qw, qx, qy, qz = plate.qw, plate.qx, plate.qy, plate.qz
+            t = tf.transforms.add(parent_frame_id=WORLD, child_frame_id=frame)
+            t.timestamp.CopyFrom(stamp)
+            t.translation.x, t.translation.y, t.translation.z = px, py, pz
+            r = t.rotation
+            r.w, r.x, r.y, r.z = qw, qx, qy, qz
+            e = scene.entities.add(frame_id=WORLD, id=frame, frame_locked=False)
+            e.timestamp.CopyFrom(stamp)
+            cube = e.cubes.add()
+            p, q = cube.pose.position, cube.pose.orientation
+            p.x, p.y, p.z = px, py, pz
+            q.w, q.x, q.y, q.z = qw, qx, qy, qz
+            cube.color.CopyFrom(colour)
+            cube.size.CopyFrom(size)
+        return [(keys[0], tf), (keys[1], scene)]
+
+    def _frames(self, prefix: str, plates: list[tuple[pb.PlatePose, Color]]) -> list[str]:
+        """Each plate's frame id; module 0's several fixed frames get primes to tell them apart."""
+        faces = tuple((p.module_id, p.face) for p, _ in plates)
+        cached = self._frame_cache.get(prefix)
+        if cached is not None and cached[0] == faces:
+            return cached[1]
+        frames, seen = [], set()
+        for module_id, face in faces:
+            frame = plate_frame(prefix, module_id, face)
+            while frame in seen:
                 frame += "'"
             seen.add(frame)
-            tf.transforms.append(FrameTransform(
-                timestamp=stamp, parent_frame_id=WORLD, child_frame_id=frame,
-                translation=Vector3(x=plate.px, y=plate.py, z=plate.pz),
-                rotation=Quaternion(w=plate.qw, x=plate.qx, y=plate.qy, z=plate.qz)))
-            scene.entities.append(SceneEntity(
-                timestamp=stamp, frame_id=WORLD, id=frame, frame_locked=False,
-                cubes=[CubePrimitive(pose=_pose(plate), color=colour,
-                                     size=Vector3(x=PLATE_THICKNESS_M, y=self.plate_m,
-                                                  z=self.plate_m))]))
-        return [(viz_key(self.robot, f"{prefix}/tf"), tf),
-                (viz_key(self.robot, f"{prefix}/scene"), scene)]
+            frames.append(frame)
+        self._frame_cache[prefix] = (faces, frames)
+        return frames
 
     def _truth(self, truth: pb.Truth, stamp: Timestamp) -> list[tuple[str, Message]]:
         state: dict[tuple[int, int], Color] = {}

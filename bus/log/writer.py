@@ -15,12 +15,12 @@ still describes itself.
 
 from __future__ import annotations
 
-import heapq
+import bisect
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
@@ -59,14 +59,8 @@ class Attachment:
     data: bytes
 
 
-@dataclass(order=True)
-class _Held:
-    log_time: int
-    arrival: int
-    channel_id: int = field(compare=False)
-    data: bytes = field(compare=False)
-    publish_time: int = field(compare=False)
-    sequence: int = field(compare=False)
+# A held message: (log_time, channel_id, data, publish_time, sequence).
+_Held = tuple[int, int, bytes, int, int]
 
 
 class LogWriter:
@@ -97,8 +91,7 @@ class LogWriter:
         self.window_ns = window_ns
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self._held: list[_Held] = []
-        self._arrivals = 0
+        self._held: deque[_Held] = deque()     # sorted by log time, then arrival
         self._held_bytes = 0
         self.held_bytes = held_bytes
         self._newest = 0
@@ -149,28 +142,45 @@ class LogWriter:
 
     def _hold(self, topic: str, log_time: int, data: bytes, message_encoding: str,
               schema: SchemaRef | None, metadata: dict[str, str] | None) -> None:
-        cid = self._channel(topic, message_encoding, schema, metadata)
-        seq = self.counts[topic]
-        self.counts[topic] += 1
-        self._arrivals += 1
-        heapq.heappush(self._held, _Held(log_time, self._arrivals, cid, data, time.time_ns(),
-                                         seq))
+        cid = self._channels.get(topic)
+        if cid is None:
+            cid = self._channel(topic, message_encoding, schema, metadata)
+        counts = self.counts
+        seq = counts[topic]
+        counts[topic] = seq + 1
+        held = self._held
+        item = (log_time, cid, data, time.time_ns(), seq)
+        if not held or log_time >= held[-1][0]:
+            held.append(item)                 # in order: the usual case, no search
+        else:
+            held.insert(self._slot(log_time), item)
         self._held_bytes += len(data)
-        self._newest = max(self._newest, log_time)
-        while self._held and (self._held[0].log_time <= self._newest - self.window_ns
-                              or len(self._held) > MAX_HELD
-                              or self._held_bytes > self.held_bytes):
-            self._emit(heapq.heappop(self._held))
+        if log_time > self._newest:
+            self._newest = log_time
+        horizon = self._newest - self.window_ns
+        while held and (held[0][0] <= horizon or len(held) > MAX_HELD
+                        or self._held_bytes > self.held_bytes):
+            self._emit(held.popleft())
+
+    def _slot(self, log_time: int) -> int:
+        """Where a late ``log_time`` goes: after every held message of its time or earlier."""
+        held = self._held
+        i = len(held) - 1
+        while i >= 0 and held[i][0] > log_time and len(held) - i < 64:
+            i -= 1
+        if i >= 0 and held[i][0] > log_time:
+            return bisect.bisect_right(held, log_time, hi=i, key=lambda m: m[0])
+        return i + 1
 
     def _emit(self, m: _Held) -> None:
-        self._held_bytes -= len(m.data)
-        log_time = m.log_time
+        log_time, cid, data, publish_time, seq = m
+        self._held_bytes -= len(data)
         if log_time < self._last_written:
             self.late += 1
             log_time = self._last_written
         self._last_written = log_time
-        self._writer.add_message(m.channel_id, log_time=log_time, data=m.data,
-                                 publish_time=m.publish_time, sequence=m.sequence)
+        self._writer.add_message(cid, log_time=log_time, data=data,
+                                 publish_time=publish_time, sequence=seq)
         self._fh.flush()
 
     def close(self) -> None:
@@ -182,7 +192,7 @@ class LogWriter:
             try:
                 if not self.error:
                     while self._held:
-                        self._emit(heapq.heappop(self._held))
+                        self._emit(self._held.popleft())
                     self._writer.finish()
             except OSError as err:
                 raise self._failed(err) from err
