@@ -46,6 +46,7 @@ METADATA_NAME = "polybot"
 MAX_UNKNOWN_KEYS = 256   # raw channels (keys outside the catalogue, malformed); then counted
 MAX_CHANNELS = 8192      # the catalogue's keys: a flood of made-up module ids is counted
 QUEUE_MESSAGES = 4096    # received, not yet written: past it, the receive thread waits
+BATCH, BATCH_WAIT_S = 64, 0.01    # the writer thread takes what came in batches
 MALFORMED_SUFFIX = "/malformed"
 CLOCKS = (SENSE, TRUTH, SIM_STATUS)   # the physics server's: their stamps are the sim clock
 LOG_DESCRIPTION = "logs/recorder-description.json"
@@ -223,7 +224,12 @@ class McapLog:
 
 
 class _Inbox:
-    """What the receive thread hands the writer thread: bounded, taken in batches."""
+    """What the receive thread hands the writer thread: bounded, taken in batches.
+
+    The writer is woken by a full batch (:data:`BATCH`) or looks every
+    :data:`BATCH_WAIT_S`, not woken for every message: a wake-up costs more
+    than the message.
+    """
 
     def __init__(self, limit: int) -> None:
         self._items: deque[tuple[str, bytes]] = deque()
@@ -237,14 +243,14 @@ class _Inbox:
             while len(self._items) >= self._limit and not self._closed:
                 self._ready.wait()
             self._items.append((key, payload))
-            if len(self._items) == 1:
+            if len(self._items) == BATCH:
                 self._ready.notify_all()
 
     def take(self) -> list[tuple[str, bytes]]:
         """Everything queued, once there is something; empty once closed and drained."""
         with self._ready:
             while not self._items and not self._closed:
-                self._ready.wait()
+                self._ready.wait(BATCH_WAIT_S)
             batch = list(self._items)
             self._items.clear()
             self._ready.notify_all()
