@@ -189,9 +189,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     _print_result(result.summary)
     extra = ""
     if result.summary.get("phases"):
-        from deploy.render import plot_run, read_run
+        from deploy.render import plot_run, plot_track, read_run
 
-        plot_run(read_run(out))
+        if result.face_track:           # the supervisor's: no second pass over the log
+            plot_track(result.face_track, result.summary, out / "distance.png")
+        else:
+            plot_run(read_run(out))
         extra = ", distance.png"
     print(f"run folder: {out}  (summary.json, log.mcap{extra}, logs/)")
     return result.exit_status

@@ -324,4 +324,4 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
                             "agents": {h.name: str(h.router) for h in manifest.agents},
                             "fetch_failed": fetch_failed}
     write_summary(out_dir, summary)
-    return RunResult(out_dir, summary, evaluation, infos)
+    return RunResult(out_dir, summary, evaluation, infos, supervisor.face_track)

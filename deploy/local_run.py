@@ -115,7 +115,7 @@ def run_local(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
         summary["robot_bus"] = "can"
         summary["can"] = can_summary(plan, plan.settings, bus, reports, summary["sim_time_s"])
     write_summary(out_dir, summary)
-    return RunResult(out_dir, summary, evaluation, processes)
+    return RunResult(out_dir, summary, evaluation, processes, supervisor.face_track)
 
 
 def _in_main_thread() -> bool:

@@ -1,7 +1,9 @@
 """Pictures of a run from its log: the faces' distance over time, snapshots and an animation.
 
 Everything comes from a run folder: ``summary.json`` (the scenario, seed,
-phases) and ``log.mcap`` (the ground truth at its sim stamps). The robot is
+phases) and ``log.mcap`` (the ground truth at its sim stamps); ``polybot
+run`` draws ``distance.png`` from its supervisor's :class:`FaceTrack`
+instead, the same truth without reading the log back. The robot is
 rebuilt from the scenario (``physics.model``) and posed from each truth
 message's joint angles (and, for a chain on a latched mount, its first
 plate's pose), then drawn by MuJoCo's offscreen renderer. Headless: set
@@ -11,7 +13,6 @@ plate's pose), then drawn by MuJoCo's offscreen renderer. Headless: set
 from __future__ import annotations
 
 import json
-import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from bus.errors import PolybotError
+from deploy.face_track import FaceTrack
 
 PHASE_COLOURS = {"long_range": "#cfe2f3", "medium_range": "#d9ead3", "short_range": "#fff2cc",
                  "latch": "#f4cccc", "release": "#d9d2e9"}
@@ -87,40 +89,30 @@ def _scenario(summary: dict[str, Any]) -> Any:
 
 
 # ------------------------------------------------------------ distance plot
-def face_track(run: RunLog) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(time s, face distance mm, face angle deg) of the docking faces, from the truth."""
-    from physics.parts.geometry import matrix_from_quat
-    from physics.parts.mating import PlatePose, mating_error
-
+def face_track(run: RunLog) -> FaceTrack:
+    """The docking faces over the run, from its log's truth."""
     if not run.summary.get("phases"):
         raise PolybotError(f"{run.folder}: the run has no docking phases to plot")
-    moving, target = _scenario(run.summary).task.docking_faces
-    t, dist, ang = [], [], []
+    track = FaceTrack(*_scenario(run.summary).task.docking_faces)
     for stamp, truth in run.truth:
-        poses = {(p.module_id, p.face): p for p in truth.plates}
-        if moving not in poses or target not in poses:
-            continue
-        a, b = (PlatePose.of((p.px, p.py, p.pz), matrix_from_quat((p.qw, p.qx, p.qy, p.qz)))
-                for p in (poses[target], poses[moving]))
-        e = mating_error(a, b)
-        t.append(stamp)
-        dist.append(math.hypot(e.gap_m, e.lateral_m) * 1000.0)
-        ang.append(math.degrees(e.rotation_rad))
-    return np.array(t), np.array(dist), np.array(ang)
+        track.add(stamp, truth)
+    return track
 
 
 def plot_run(run: RunLog, out: Path | None = None) -> Path:
-    """``distance.png``: the faces' distance and angle against time, the phases shaded."""
-    import matplotlib
+    """``distance.png`` of a run read from its log (:func:`plot_track`)."""
+    return plot_track(face_track(run), run.summary, out or run.folder / "distance.png")
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    t, dist, ang = face_track(run)
-    out = out or run.folder / "distance.png"
-    fig, ax = plt.subplots(figsize=(9, 4))
+def plot_track(track: FaceTrack, summary: dict[str, Any], out: Path) -> Path:
+    """``out``: the faces' distance and angle against time, the phases (``summary``'s) shaded."""
+    from matplotlib.figure import Figure     # no pyplot: its import costs half a second
+
+    t, dist, ang = track.series()
+    fig = Figure(figsize=(9, 4))
+    ax = fig.subplots()
     end_time = float(t[-1]) if t.size else 0.0
-    for ph in run.summary.get("phases", []):
+    for ph in summary.get("phases", []):
         end = ph["end_s"] if ph.get("end_s") is not None else end_time
         ax.axvspan(ph["start_s"], end, color=PHASE_COLOURS.get(ph["name"], "#eeeeee"), alpha=0.8,
                    label=ph["name"].replace("_", " "))
@@ -135,10 +127,9 @@ def plot_run(run: RunLog, out: Path | None = None) -> Path:
     lines = ax.get_legend_handles_labels()
     lines2 = ax2.get_legend_handles_labels()
     ax.legend(lines[0] + lines2[0], lines[1] + lines2[1], loc="upper right", fontsize=8)
-    ax.set_title(f"{run.summary.get('scenario', '')}: docking faces over time")
+    ax.set_title(f"{summary.get('scenario', '')}: docking faces over time")
     fig.tight_layout()
     fig.savefig(out, dpi=110)
-    plt.close(fig)
     return out
 
 

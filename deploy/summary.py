@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from bus.errors import DiskError
+from deploy.face_track import FaceTrack
 from deploy.supervisor import Evaluation, Supervisor
 from physics.scenario import Scenario
 
@@ -30,6 +31,7 @@ class RunResult:
     summary: dict[str, Any]
     evaluation: Evaluation
     processes: list[ProcessInfo] = field(default_factory=list)
+    face_track: FaceTrack | None = None      # the supervisor's, for distance.png
 
     @property
     def exit_status(self) -> int:

@@ -25,6 +25,7 @@ from bus.reasons import PHASES as PHASE_NAMES
 from bus.reasons import describe, describe_wait, reason_name
 from coordinator.topology import Contact, Topology
 from deploy import judge
+from deploy.face_track import FaceTrack
 from deploy.judge import Check, DockState
 from deploy.progress import Progress
 from deploy.terms import TermBook
@@ -87,6 +88,9 @@ class Supervisor:
         self.changes: list[pb.TopologyChange] = []
         node.subscribe(TOPOLOGY, self._fenced(TOPOLOGY, lambda m, k: self.changes.append(m)))
         node.subscribe(SIM_STATUS, self._on_status)
+        # The docking faces over the run, for distance.png (no second pass over the log).
+        self.face_track = (FaceTrack(*scenario.task.docking_faces)
+                           if scenario.task.kind in DOCKING_KINDS else None)
         node.subscribe(TRUTH, self._on_truth)
         self.token = node.token(liveliness_key(scenario.robot, "supervisor", 0))
 
@@ -244,6 +248,8 @@ class Supervisor:
         self.node.stamp_ns = msg.header.stamp_ns
         self.node.publish(SIM_CONTROL, pb.SimControl(command=pb.SIM_ACK,
                                                      tick=msg.header.stamp_ns // period_ns))
+        if self.face_track is not None:           # after the ACK: off the lockstep's path
+            self.face_track.add(stamp, msg)
 
     def request_stop(self, reason: str) -> None:
         """Stop now (Ctrl-C, a dead child): the physics server ends at its next tick."""
