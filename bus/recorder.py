@@ -269,7 +269,9 @@ class RecorderRuntime:
     them (at most :data:`QUEUE_MESSAGES`), so that the link is not held while
     the log is written: a writer thread of its own decodes, logs and derives
     the scene in arrival order. ``on_truth(stamp_ns)`` is called on the
-    receive thread for every ground truth (a following clock's mark).
+    receive thread for every ground truth (a following clock's mark). What
+    is queued when the recorder is killed is lost like what it had not yet
+    read from its socket.
     """
 
     def __init__(self, node: Node, path: Path, description: LogDescription | None = None,
