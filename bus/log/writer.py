@@ -63,6 +63,10 @@ class Attachment:
 _Held = tuple[int, int, bytes, int, int]
 
 
+def _log_time(m: _Held) -> int:
+    return m[0]
+
+
 class LogWriter:
     """One MCAP file, written in strict log-time order; thread-safe."""
 
@@ -152,8 +156,8 @@ class LogWriter:
         item = (log_time, cid, data, time.time_ns(), seq)
         if not held or log_time >= held[-1][0]:
             held.append(item)                 # in order: the usual case, no search
-        else:
-            held.insert(self._slot(log_time), item)
+        else:                                 # late: after every held one of its time
+            held.insert(bisect.bisect_right(held, log_time, key=_log_time), item)
         self._held_bytes += len(data)
         if log_time > self._newest:
             self._newest = log_time
@@ -161,16 +165,6 @@ class LogWriter:
         while held and (held[0][0] <= horizon or len(held) > MAX_HELD
                         or self._held_bytes > self.held_bytes):
             self._emit(held.popleft())
-
-    def _slot(self, log_time: int) -> int:
-        """Where a late ``log_time`` goes: after every held message of its time or earlier."""
-        held = self._held
-        i = len(held) - 1
-        while i >= 0 and held[i][0] > log_time and len(held) - i < 64:
-            i -= 1
-        if i >= 0 and held[i][0] > log_time:
-            return bisect.bisect_right(held, log_time, hi=i, key=lambda m: m[0])
-        return i + 1
 
     def _emit(self, m: _Held) -> None:
         log_time, cid, data, publish_time, seq = m
