@@ -65,7 +65,7 @@ def run_case(n: int, sim_s: float, ir: bool) -> dict:
     sc = scenario(n, sim_s)
     channel = uuid.uuid4().hex
     ids = sc.module_ids
-    nodes = {i: Node(open_transport("local", channel=channel), sc.robot, i) for i in [0, *ids, 999]}
+    nodes = {i: Node(open_transport("local", channel=channel), sc.robot, i) for i in [0, *ids]}
     try:
         for config in module_configs(sc):
             ModuleRuntime(nodes[config.firmware.module_id], config)
@@ -75,7 +75,9 @@ def run_case(n: int, sim_s: float, ir: bool) -> dict:
         timed(server, "_apply_faces", totals)
         timed(server.connectors, "step", totals)
         timed(server, "_publish_truth", totals)
-        driver = nodes[999]
+        # The slots come from the elected coordinator (the lowest id, term 1), as in a
+        # docking: the firmware refuses them from anyone else.
+        driver = nodes[min(ids)]
         tip, other = ids[n - 1], ids[n]
         cycle_ns = N_SLOTS * SLOT_US * 1000
         mj_time = [0.0]
