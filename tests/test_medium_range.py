@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from coordinator import medium_range as mr
+from coordinator.medium_range import model
 from physics.optics import ambient_subtracted, sample_plate, VariationSpec
 from physics.parts.ir_model import facing_readings, reading_labels
 from physics.parts.ir_parts import adc, ADC_MAX, G2_BLIND_GAP
@@ -437,3 +438,19 @@ def test_choose_method_uses_computed_offset_only_in_its_band() -> None:
     # 32 centering readings work too.
     both = np.minimum(mr.centering_model("G3", aligned_offset(0.03)), ADC_MAX)
     assert mr.choose_method("G3", both).method == "computed_offset"
+
+
+@pytest.mark.parametrize("gen", ["G2", "G3"])
+def test_cached_derivatives_and_docked_readings_are_the_models_own(gen: str) -> None:
+    """The step's caches give exactly what the model computes afresh, and cannot be changed."""
+    gap = 0.0275
+    _, fresh = model.fd_jacobian(lambda q: mr.centering_model(gen, q), aligned_offset(gap),
+                              model.FD_STEPS)
+    for _ in range(2):              # the first call fills the cache, the second reads it
+        jac = mr.centering_jacobian(gen, gap)
+        assert np.array_equal(jac, fresh * mr.SCALE)
+        assert not jac.flags.writeable
+    docked = model.docked_readings(gen)
+    assert np.array_equal(docked, mr.centering_model(gen, aligned_offset(0.0)))
+    with pytest.raises(ValueError):
+        docked[0] = 1.0

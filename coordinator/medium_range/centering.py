@@ -11,10 +11,9 @@ import numpy as np
 
 from coordinator.medium_range.equations import ANGLE_SENSING, equation_matrix
 from coordinator.medium_range.model import (DEG, G2_WORKING_GAP, MM, SCALE, centering_jacobian,
-                                            centering_model, fit_gap, min_centering_gap,
+                                            docked_readings, fit_gap, min_centering_gap,
                                             saturated)
 from physics.parts.datasheet import datasheet
-from physics.parts.mating import aligned_offset
 
 @dataclass(frozen=True)
 class CenteringStep:
@@ -143,7 +142,7 @@ def centering_step(generation: str, readings: Sequence[float] | np.ndarray,
     energies = np.where(used, 0.5 * imbalance ** 2, 0.0)
 
     # x from the summed-intensity energy, over the live readings.
-    docked = centering_model(generation, aligned_offset(0.0))
+    docked = docked_readings(generation)
     diff = (r - docked)[live]
     dr_dx = jac[live, 0]                                  # counts per mm
     energy_x = 0.5 * float(diff @ diff)

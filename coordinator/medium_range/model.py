@@ -76,11 +76,27 @@ def centering_jacobian(generation: str, gap: float) -> np.ndarray:
     ``gap`` (m): ``(n_readings, 6)``, counts per mm (x, y, z) and per degree (angles).
 
     What :func:`centering_step` takes ``dU/dp`` from; ``equation_matrix(gen)[1] @ J`` gives
-    each equation's ``dU/dp - dV/dp``.
+    each equation's ``dU/dp - dV/dp``. Cached (read-only): do not mutate it.
     """
+    return _centering_jacobian(generation, float(gap))
+
+
+@lru_cache(maxsize=1024)
+def _centering_jacobian(generation: str, gap: float) -> np.ndarray:
+    # A pure function of (generation, gap), asked again at every step at the same fitted gap.
     _, jac = fd_jacobian(lambda q: centering_model(generation, q), aligned_offset(gap),
                        FD_STEPS)
-    return jac * SCALE
+    out = jac * SCALE
+    out.setflags(write=False)
+    return out
+
+
+@lru_cache(maxsize=None)
+def docked_readings(generation: str) -> np.ndarray:
+    """The nominal :func:`centering_model` readings of docked plates (gap 0; read-only)."""
+    out = centering_model(generation, aligned_offset(0.0))
+    out.setflags(write=False)
+    return out
 
 
 def exchange_model(generation: str, offsets: np.ndarray, emitting_plate: int) -> np.ndarray:
