@@ -18,7 +18,11 @@ Two processes on loopback, joined by a Zenoh router this script starts:
 
 The coordinator here acts on arrival; inside a module process it acts on
 its next control tick, which adds up to one control period (20 ms by
-default) on top of this figure. Goal (issue 4): p50 at most 1 ms.
+default) on top of this figure. Goals (issue 15): p50 at most 1 ms, p99 at
+most 2 ms, and the step's own computation (readings, centering, IK and the
+commands' encoding, timed inside the coordinator process: its thread's CPU
+time, which other processes' load on a shared machine does not inflate, and
+its wall time) at most 0.3 ms at p50.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ import json
 import multiprocessing as mp
 import os
 import platform
+import queue
 import sys
 import threading
 import time
@@ -47,11 +52,17 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "g3_dock_7_1.toml"
 ROBOT = "latency"
 GOAL_P50_MS = 1.0
+GOAL_P99_MS = 2.0
+GOAL_STEP_MS = 0.3
 TIP = 7
 
 
-def coordinator(endpoint: str, ready: "mp.synchronize.Event", stop: "mp.synchronize.Event") -> None:
-    """The docking task in medium range, stepping once per complete pair of IR sample sets."""
+def coordinator(endpoint: str, ready: "mp.synchronize.Event", stop: "mp.synchronize.Event",
+                timings: "mp.Queue[list[tuple[float, float]]]") -> None:
+    """The docking task in medium range, stepping once per complete pair of IR sample sets.
+
+    Puts on ``timings``, once stopped, each step's (thread CPU, wall) time in ms.
+    """
     from bus.port import RobotBusPort
     from coordinator.docking.centering import CenteringPolicy
     from coordinator.docking.motion import move_face
@@ -66,21 +77,25 @@ def coordinator(endpoint: str, ready: "mp.synchronize.Event", stop: "mp.synchron
     assert ctx.ir.readings is not None
     policy = CenteringPolicy(ctx.sheet, ctx.profile, ctx.planar)
     lock = threading.Lock()
+    times: list[tuple[float, float]] = []
 
     def on_set(msg: pb.IrSampleSet, key: str) -> None:
         try:
-            step(msg)
+            cpu0, wall0 = time.thread_time_ns(), time.perf_counter_ns()
+            if step(msg):
+                times.append(((time.thread_time_ns() - cpu0) / 1e6,
+                              (time.perf_counter_ns() - wall0) / 1e6))
         except Exception as err:   # noqa: BLE001 - the bench must say why, not hang
             print(f"coordinator step failed: {err!r}", file=sys.stderr)
             raise
 
-    def step(msg: pb.IrSampleSet) -> None:
+    def step(msg: pb.IrSampleSet) -> bool:
         with lock:
             now = time.monotonic()
             ctx.ir.add(msg, now)
             readings = ctx.ir.readings.centering_readings(now - 0.1)
             if readings is None or msg.header.src != ctx.target:
-                return
+                return False
             model = ctx.model_offset()
             p, delta, _ = policy.centering(readings, model, ctx.profile.medium_end_gap_m)
             t_m, _ = ctx.poses()
@@ -88,11 +103,14 @@ def coordinator(endpoint: str, ready: "mp.synchronize.Event", stop: "mp.synchron
             move = move_face(ctx, goal, required=False)
             next(move)                  # solves the IK and sends the commands
             move.close()
+            return True
 
     node.subscribe(IR_SAMPLES, on_set)
     ready.set()
     stop.wait(600)
     node.close()
+    with lock:
+        timings.put(list(times))
 
 
 class _Silent:
@@ -156,8 +174,8 @@ def main() -> int:
     endpoint = loopback_endpoint(free_port())
     router = open_transport("zenoh", settings=ZenohSettings(mode="router", listen=(endpoint,)))
     ctx = mp.get_context("spawn")
-    ready, stop = ctx.Event(), ctx.Event()
-    child = ctx.Process(target=coordinator, args=(endpoint, ready, stop), daemon=True)
+    ready, stop, timings = ctx.Event(), ctx.Event(), ctx.Queue()
+    child = ctx.Process(target=coordinator, args=(endpoint, ready, stop, timings), daemon=True)
     child.start()
     client = ZenohSettings(mode="client", connect=(endpoint,))
     # One node per module, as the header names its sender.
@@ -167,6 +185,7 @@ def main() -> int:
     node.subscribe(JOINT_COMMAND, lambda m, k: arrived.set(),
                    JOINT_COMMAND.keyexpr(ROBOT, module=TIP))
     latencies: list[float] = []
+    steps: list[tuple[float, float]] = []
     _, t_pose, m_pose = approach(_Silent())
     try:
         if not ready.wait(60):
@@ -183,6 +202,10 @@ def main() -> int:
             time.sleep(args.period_ms / 1000.0)
     finally:
         stop.set()
+        try:
+            steps = timings.get(timeout=10)[20:]     # the same warm-up as the latencies
+        except queue.Empty:
+            print("the coordinator process sent no step timings", file=sys.stderr)
         child.join(10)
         if child.is_alive():
             child.kill()
@@ -193,17 +216,29 @@ def main() -> int:
         print(json.dumps({"error": "no joint command came back"}))
         return 1
     lat = np.array(latencies)
+    cpu = np.array([c for c, _ in steps]) if steps else np.full(1, np.nan)
+    wall = np.array([w for _, w in steps]) if steps else np.full(1, np.nan)
+
+    def pct(a: np.ndarray, q: float) -> float:
+        return round(float(np.percentile(a, q)), 3)
+
+    p50, p99, step50 = pct(lat, 50), pct(lat, 99), pct(cpu, 50)
     print(json.dumps({
         "benchmark": "coordinator_loop_latency",
         "transport": "zenoh (loopback, one router)",
         "path": "IR sample set published -> medium-range step (readings, centering, IK) -> "
                 "joint command received",
         "cycles": len(lat), "lost": args.cycles - len(lat),
-        "p50_ms": round(float(np.percentile(lat, 50)), 3),
-        "p99_ms": round(float(np.percentile(lat, 99)), 3),
-        "max_ms": round(float(lat.max()), 3),
-        "goal_p50_ms": GOAL_P50_MS,
-        "meets_goal": bool(np.percentile(lat, 50) <= GOAL_P50_MS),
+        "p50_ms": p50, "p99_ms": p99, "max_ms": round(float(lat.max()), 3),
+        "goal_p50_ms": GOAL_P50_MS, "goal_p99_ms": GOAL_P99_MS,
+        "step": {"what": "the coordinator's own computation per step, in its process",
+                 "steps": len(steps),
+                 "cpu_p50_ms": step50, "cpu_p99_ms": pct(cpu, 99),
+                 "wall_p50_ms": pct(wall, 50), "wall_p99_ms": pct(wall, 99),
+                 "goal_cpu_p50_ms": GOAL_STEP_MS},
+        "transport_and_wakeups_p50_ms": round(p50 - pct(wall, 50), 3),
+        "meets_goal": {"p50": p50 <= GOAL_P50_MS, "p99": p99 <= GOAL_P99_MS,
+                       "step": step50 <= GOAL_STEP_MS},
         "note": "acting on arrival; a module process acts on its next control tick, "
                 "adding up to one control period",
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
