@@ -78,14 +78,15 @@ def centering_jacobian(generation: str, gap: float) -> np.ndarray:
     What :func:`centering_step` takes ``dU/dp`` from; ``equation_matrix(gen)[1] @ J`` gives
     each equation's ``dU/dp - dV/dp``. Cached (read-only): do not mutate it.
     """
-    return _centering_jacobian(generation, float(gap))
+    return _centering_jacobian(generation, float(gap).hex())
 
 
 @lru_cache(maxsize=1024)
-def _centering_jacobian(generation: str, gap: float) -> np.ndarray:
-    # A pure function of (generation, gap), asked again at every step at the same fitted gap.
-    _, jac = fd_jacobian(lambda q: centering_model(generation, q), aligned_offset(gap),
-                       FD_STEPS)
+def _centering_jacobian(generation: str, gap_hex: str) -> np.ndarray:
+    # A pure function of (generation, gap), asked again at every step at the same fitted
+    # gap; keyed by the gap's bits, as 0.0 == -0.0 would mix two signs of zero.
+    _, jac = fd_jacobian(lambda q: centering_model(generation, q),
+                         aligned_offset(float.fromhex(gap_hex)), FD_STEPS)
     out = jac * SCALE
     out.setflags(write=False)
     return out
@@ -180,5 +181,8 @@ def fit_gap(generation: str, readings: Sequence[float] | np.ndarray, *,
     sat = saturated(r, ambient)
     level = ADC_MAX - np.broadcast_to(np.asarray(ambient, dtype=float), r.shape)
     w = noise_weights(np.where(sat, level, r), datasheet(generation).ir.optics.noise, model_sigma)
-    err = np.where(sat, np.maximum(level - table, 0.0), r - table) * w
+    err = r - table                  # (grid, readings); saturated columns censored below
+    if sat.any():
+        err[:, sat] = np.maximum(level[sat] - table[:, sat], 0.0)
+    err *= w
     return float(grid[int(np.argmin(np.sum(err ** 2, axis=1)))])
