@@ -25,6 +25,7 @@ class RobotModel:
                  ) -> None:
         self.config, self.moving, self.target, self.target_face = config, moving, target, target_face
         self.chains = {end: self._chain_of(end, set(), {}) for end in (moving, target)}
+        self._poses: tuple[bytes, tuple[np.ndarray, np.ndarray]] | None = None
 
     def _chain_of(self, tip: int, dead: set[int], angles: Mapping[int, float]) -> DHChain:
         cfg = self.config.chain_of(tip)
@@ -44,6 +45,7 @@ class RobotModel:
     def brake(self, dead: set[int], angles: Mapping[int, float]) -> None:
         """Rebuild the chains with the dead modules' joints fixed where they stopped."""
         self.chains = {end: self._chain_of(end, dead, angles) for end in (self.moving, self.target)}
+        self._poses = None
 
     @property
     def mover(self) -> DHChain:
@@ -59,12 +61,24 @@ class RobotModel:
         return [angles[m] for m in chain.module_ids]
 
     def poses(self, angles: Mapping[int, float]) -> tuple[np.ndarray, np.ndarray]:
-        """World poses of the moving and the target plate, from the sensed angles."""
+        """World poses of the moving and the target plate, from the sensed angles (read-only).
+
+        The last answer is kept: a tick asks several times for the same angles.
+        """
         mover, target = self.chains[self.moving], self.chains[self.target]
+        # By the bits (0.0 and -0.0 give different signs of zero downstream).
+        key = np.array(self.theta(mover, angles) + self.theta(target, angles), dtype=float).tobytes()
+        if self._poses is not None and self._poses[0] == key:
+            return self._poses[1]
         if self.target_face[1] == 0:    # a chain's first plate A: its base, facing back
-            return mover.fk(self.theta(mover, angles)), target.base @ transform((0, 0, 0),
-                                                                                (0, 0, math.pi))
-        return mover.fk(self.theta(mover, angles)), target.fk(self.theta(target, angles))
+            out = (mover.fk(self.theta(mover, angles)),
+                   target.base @ transform((0, 0, 0), (0, 0, math.pi)))
+        else:
+            out = mover.fk(self.theta(mover, angles)), target.fk(self.theta(target, angles))
+        for pose in out:
+            pose.setflags(write=False)
+        self._poses = key, out
+        return out
 
     def offset(self, angles: Mapping[int, float], orientation: int) -> np.ndarray:
         """Where the model puts the moving face: the optics offset in the target's frame,
