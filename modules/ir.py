@@ -116,12 +116,16 @@ class IrDriver:
         sub = self.slot_ns // EMITTERS
         dark = int(sub * DARK_FRACTION)
         mine = self.my_slots
+        schedule = sorted(self.owners.items())
         first = math.floor((start_ns - self.phase0_ns) / self.cycle_ns)
         last = math.floor((end_ns - self.phase0_ns) / self.cycle_ns)
         for cycle in range(first, last + 1):
             base = self.phase0_ns + cycle * self.cycle_ns
-            for slot, (owner, owner_face) in sorted(self.owners.items()):
+            for slot, (owner, owner_face) in schedule:
                 slot_start = base + slot * self.slot_ns
+                # Every pulse and sample of a slot lies within it: skip a slot off the window.
+                if slot_start >= end_ns or slot_start + self.slot_ns <= start_ns:
+                    continue
                 for face, my_slot in mine.items():
                     if my_slot == slot and owner == self.module_id:
                         for e in range(EMITTERS):
