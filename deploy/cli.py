@@ -54,7 +54,13 @@ def _num(value: float, digits: int = 1) -> str:
     return text[1:] if text.startswith("-") and float(text) == 0 else text
 
 
-def _parser() -> argparse.ArgumentParser:
+OWN_COMMANDS = ("run", "ir-curve", "eval", "paper", "render", "inspect")
+"""Defined here; the others' parsers come from their modules (hosts, can, debug)."""
+
+
+def _parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The command line's parser; for ``command`` one of :data:`OWN_COMMANDS`, without
+    importing the other commands' modules (a run's banner comes sooner)."""
     p = _Parser(prog="polybot", description="Distributed emulator of PolyBot-style chain "
                 "self-reconfigurable robots.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -135,16 +141,16 @@ def _parser() -> argparse.ArgumentParser:
     ren.add_argument("--size", default="640x480", help="image size, WIDTHxHEIGHT")
     ren.add_argument("--frames", type=int, default=90, help="frames in the animation")
 
-    from deploy.hosts.commands import add_parsers
+    if command not in OWN_COMMANDS:
+        from deploy.can_cli import add_can_parser
+        from deploy.hosts.commands import add_parsers
 
-    add_parsers(sub)
-
-    from deploy.can_cli import add_can_parser
-
-    add_can_parser(sub)
-
+        add_parsers(sub)
+        add_can_parser(sub)
     insp = sub.add_parser("inspect", help="list a log's channels, message counts and time span")
     insp.add_argument("log", type=Path, help="a log.mcap, or a run folder holding one")
+    if command in OWN_COMMANDS:
+        return p
     for name in DEBUG_COMMANDS:
         importlib.import_module(f"deploy.debug.{name}").add_parser(sub)
     return p
@@ -403,7 +409,8 @@ def _cmd_ir_curve(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    given = sys.argv[1:] if argv is None else argv
+    args = _parser(given[0] if given else None).parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
     try:
         if args.command == "run":
