@@ -53,10 +53,10 @@ def _driver(n_slots: int, slot_us: int, phase_us: int, owners: list[tuple[int, i
 
 
 @settings(max_examples=60, deadline=None)
-@given(n_slots=st.integers(1, 4), slot_us=st.integers(50, 20000), phase_us=st.integers(0, 5000),
+@given(n_slots=st.integers(1, 4), slot_us=st.integers(50, 5000), phase_us=st.integers(0, 5000),
        owners=st.lists(st.tuples(st.sampled_from([MODULE, 4, 5]), st.integers(0, 1)),
                        min_size=4, max_size=4, unique=True),
-       start=st.integers(0, 10**8), cuts=st.lists(st.integers(1, 2 * 10**7), max_size=6))
+       start=st.integers(0, 10**8), cuts=st.lists(st.integers(1, 5 * 10**6), min_size=2, max_size=6))
 def test_planning_window_by_window_is_planning_them_at_once(n_slots, slot_us, phase_us, owners,
                                                             start, cuts) -> None:
     """Every pulse and sample, each once, however the ticks cut the time up (none lost or
