@@ -63,6 +63,8 @@ class DebugChannel:
     def on_belief(self, faces: Mapping[tuple[int, int], np.ndarray],
                   latches: Mapping[tuple[int, int], int]) -> None:
         """The docking faces where the kinematic model puts them, and their latches."""
+        if self._send is None:
+            return
         self._emit(pb.DEBUG_TICK,
                    belief=[plate_pose(m, f, t) for (m, f), t in faces.items()],
                    latches=[pb.LatchBelief(module_id=m, face=f, state=latches.get((m, f), 0))
@@ -77,6 +79,8 @@ class DebugChannel:
     def on_move(self, goal: np.ndarray, face: tuple[int, int], converged: bool,
                 residual_m: float, residual_rad: float) -> None:
         """An IK move to a face pose: the goal and how close the solution came."""
+        if self._send is None:      # nothing to build the message for
+            return
         self._emit(pb.DEBUG_MOVE, ik_goal=plate_pose(face[0], face[1], goal),
                    ik_converged=converged, ik_residual_mm=residual_m * 1e3,
                    ik_residual_deg=math.degrees(residual_rad))
@@ -86,6 +90,8 @@ class DebugChannel:
                        centering: tuple[float, float] | None) -> None:
         """One medium-range step: the readings, the offsets believed, the move asked."""
         self.method = method
+        if self._send is None:
+            return
         lateral, angle = centering or (0.0, 0.0)
         self._emit(pb.DEBUG_MEDIUM_STEP, readings=reading_summary(readings),
                    model_offset=face_offset(model), estimated_offset=face_offset(estimate),
