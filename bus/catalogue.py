@@ -40,6 +40,9 @@ from bus.transport import keyexpr_matches
 SCHEMA_VERSION = 1
 """Bumped whenever a message changes incompatibly; receivers drop other versions."""
 
+MAX_CACHED_KEYS = 4096
+"""Keys whose parse a topic keeps: a flood of new keys cannot grow it further."""
+
 ROBOT_NAME = re.compile(r"^[a-z][a-z0-9_-]{0,31}$")
 ROOT = "polybot"
 
@@ -120,6 +123,11 @@ class Topic:
     def __post_init__(self) -> None:
         if self.sender is None and "{src}" in self.path:
             object.__setattr__(self, "sender", "src")
+        pattern = "/".join(f"(?P<{c[1:-1]}>[^/]+)" if c.startswith("{") else re.escape(c)
+                           for c in self.path.split("/"))
+        object.__setattr__(self, "_key_pattern",
+                           re.compile(rf"{ROOT}/[^/]+/{self.plane.value}/{pattern}"))
+        object.__setattr__(self, "_fields_of", {})
 
     def key(self, robot: str, **ids: int | str) -> str:
         """The concrete key, e.g. ``polybot/grow/bus/joint_cmd/1/3`` (from 1 to 3)."""
@@ -131,11 +139,18 @@ class Topic:
         return f"{ROOT}/{robot}/{self.plane.value}/{path}"
 
     def fields(self, key: str) -> dict[str, str]:
-        """The placeholder values of a concrete key of this topic (``{}`` if it is not one)."""
-        pattern = "/".join(f"(?P<{c[1:-1]}>[^/]+)" if c.startswith("{") else re.escape(c)
-                           for c in self.path.split("/"))
-        m = re.fullmatch(rf"{ROOT}/[^/]+/{self.plane.value}/{pattern}", key)
-        return m.groupdict() if m else {}
+        """The placeholder values of a concrete key of this topic (``{}`` if it is not one).
+
+        Parsed once per key (receivers ask for every message); do not change the result.
+        """
+        cache: dict[str, dict[str, str]] = self._fields_of   # type: ignore[attr-defined]
+        fields = cache.get(key)
+        if fields is None:
+            m = self._key_pattern.fullmatch(key)    # type: ignore[attr-defined]
+            fields = m.groupdict() if m else {}
+            if len(cache) < MAX_CACHED_KEYS:
+                cache[key] = fields
+        return fields
 
     def sender_of(self, key: str) -> int | None:
         """The sender a concrete key names, or None (a topic without one, a bad key)."""
@@ -245,11 +260,11 @@ def _sense_sane(msg: Message) -> str | None:
 
 
 _FLOATS = (FieldDescriptor.CPPTYPE_FLOAT, FieldDescriptor.CPPTYPE_DOUBLE)
+_FieldPlan = tuple[tuple[str, bool], ...]     # (field name, repeated)
 
 
 @functools.lru_cache(maxsize=None)
-def _float_paths(descriptor: Descriptor) -> tuple[tuple[tuple[str, bool], ...],
-                                                  tuple[tuple[str, bool], ...]]:
+def _float_paths(descriptor: Descriptor) -> tuple[_FieldPlan, _FieldPlan]:
     """A message type's float fields, and its message fields that hold floats somewhere."""
     floats, nested = [], []
     for f in descriptor.fields:
@@ -263,11 +278,15 @@ def _float_paths(descriptor: Descriptor) -> tuple[tuple[tuple[str, bool], ...],
 def all_finite(msg: Message) -> str | None:
     """Every float anywhere in the message finite: no NaN or infinity reaches a receiver."""
     floats, nested = _float_paths(msg.DESCRIPTOR)
+    isfinite = math.isfinite
     for name, repeated in floats:
         value = getattr(msg, name)
-        for v in (value if repeated else (value,)):
-            if not math.isfinite(v):
-                return f"non-finite {msg.DESCRIPTOR.name}.{name} ({v})"
+        if repeated:
+            for v in value:
+                if not isfinite(v):
+                    return f"non-finite {msg.DESCRIPTOR.name}.{name} ({v})"
+        elif not isfinite(value):
+            return f"non-finite {msg.DESCRIPTOR.name}.{name} ({value})"
     for name, repeated in nested:
         value = getattr(msg, name)
         for sub in (value if repeated else (value,)):
@@ -277,15 +296,21 @@ def all_finite(msg: Message) -> str | None:
     return None
 
 
+@functools.lru_cache(maxsize=None)
+def _enum_plan(descriptor: Descriptor) -> tuple[tuple[str, bool, frozenset[int], str], ...]:
+    """A message type's own enum fields in field-number order, with the numbers each defines."""
+    return tuple((f.name, f.is_repeated, frozenset(f.enum_type.values_by_number), f.enum_type.name)
+                 for f in sorted(descriptor.fields, key=lambda f: f.number)
+                 if f.enum_type is not None)
+
+
 def defined_enums(msg: Message) -> str | None:
     """Every enum field set to a value the schema defines (proto3 parses any number)."""
-    for field, value in msg.ListFields():
-        enum = field.enum_type
-        if enum is None:
-            continue
-        for v in (value if field.is_repeated else (value,)):
-            if enum.values_by_number.get(v) is None:
-                return f"out-of-range {field.name} {v} (not a {enum.name})"
+    for name, repeated, defined, enum in _enum_plan(msg.DESCRIPTOR):
+        value = getattr(msg, name)
+        for v in (value if repeated else (value,)):
+            if v not in defined:
+                return f"out-of-range {name} {v} (not a {enum})"
     return None
 
 
@@ -486,13 +511,36 @@ def module_of_key(key: str) -> int | None:
     return int(value) if value is not None and value.isdigit() else None
 
 
+_last_decoded: tuple[bytes, Topic, Message | MalformedMessage] | None = None
+
+
 def decode(topic: Topic, payload: bytes) -> Message:
     """Parse and check a payload; raise :class:`MalformedMessage` with the reason.
 
     The checks: its size, that it parses, its schema version, enum fields
     the schema defines, the topic's own check (faces and turns in range,
     consistent counts, angles within a turn), and every number finite.
+
+    The same payload object decoded again (the ``local`` hub hands one
+    publication to every subscriber) gives the same message object: a
+    receiver must not change a message it was given.
     """
+    global _last_decoded
+    last = _last_decoded
+    if last is not None and last[0] is payload and last[1] is topic and type(payload) is bytes:
+        if isinstance(last[2], MalformedMessage):
+            raise MalformedMessage(last[2].topic, last[2].reason)
+        return last[2]
+    try:
+        msg = _decode(topic, payload)
+    except MalformedMessage as err:
+        _last_decoded = (payload, topic, err)
+        raise
+    _last_decoded = (payload, topic, msg)
+    return msg
+
+
+def _decode(topic: Topic, payload: bytes) -> Message:
     limit = MAX_BYTES.get(topic.plane.value, MAX_OTHER_BYTES)
     if len(payload) > limit:
         raise MalformedMessage(topic.name, f"oversized payload of {len(payload)} bytes "

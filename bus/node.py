@@ -41,6 +41,29 @@ MAX_TRACKED_KEYS = 4096     # per subscription: a flood of new keys cannot grow 
 OWN_REMEMBERED = 256        # own recent publications per key, to recognise their echo
 
 
+class _Recent:
+    """Hashes of a key's last :data:`OWN_REMEMBERED` own payloads, with a quick membership test."""
+
+    def __init__(self) -> None:
+        self.order: deque[int] = deque()
+        self.count: dict[int, int] = {}
+
+    def add(self, digest: int) -> None:
+        order, count = self.order, self.count
+        order.append(digest)
+        count[digest] = count.get(digest, 0) + 1
+        if len(order) > OWN_REMEMBERED:
+            old = order.popleft()
+            left = count[old] - 1
+            if left:
+                count[old] = left
+            else:
+                del count[old]
+
+    def __contains__(self, digest: int) -> bool:
+        return digest in self.count
+
+
 class _Sequence:
     """The newest sequence number seen per key, for one subscription."""
 
@@ -62,6 +85,29 @@ class _Sequence:
         self.last[key] = seq
 
 
+_KEY_IDS: dict[tuple[str, str], tuple[int | None, str | None]] = {}
+
+
+def _key_ids(topic: Topic, key: str) -> tuple[int | None, str | None]:
+    """What ``key`` says of a message of ``topic``, parsed once per key: the sender it names
+    (None: the topic names none; -1: the key's is not a number), and the module a command
+    must address, as written in the key (None: not a command)."""
+    ids = _KEY_IDS.get((topic.name, key))
+    if ids is None:
+        fields = topic.fields(key)
+        sender: int | None = None
+        if topic.sender is not None:
+            value = fields.get(topic.sender, "")
+            sender = int(value) if value.isdecimal() and value.isascii() else -1
+        commands = (topic.sender != "module"     # a drive's module is its sender
+                    and "target_module" in topic.message.DESCRIPTOR.fields_by_name)
+        target = fields.get("module") if commands else None
+        ids = (sender, target)
+        if len(_KEY_IDS) < MAX_TRACKED_KEYS:
+            _KEY_IDS[(topic.name, key)] = ids
+    return ids
+
+
 class Node:
     """Typed access to a transport for one participant (``src`` is its module id, 0 otherwise)."""
 
@@ -79,7 +125,7 @@ class Node:
         self.out_of_order: Counter[str] = Counter()   # by topic: a number not above the last
         self._seq: dict[str, int] = {}
         self._guarded: list[str] = []
-        self._own: dict[str, deque[int]] = {}   # key -> hashes of recent own payloads
+        self._own: dict[str, _Recent] = {}   # key -> hashes of recent own payloads
         self._is_own: dict[str, bool] = {}
         self._inbox: queue.SimpleQueue[tuple[Callable[..., None], tuple[Any, ...]]] = (
             queue.SimpleQueue()
@@ -98,7 +144,10 @@ class Node:
         header.seq = seq
         payload = msg.SerializeToString()
         if self._own_key(key):
-            self._own.setdefault(key, deque(maxlen=OWN_REMEMBERED)).append(hash(payload))
+            recent = self._own.get(key)
+            if recent is None:
+                recent = self._own[key] = _Recent()
+            recent.add(hash(payload))
         self.transport.publish(key, payload)
 
     # -- receiving ----------------------------------------------------------
@@ -136,17 +185,13 @@ class Node:
     @staticmethod
     def _key_problem(topic: Topic, key: str, msg: Message) -> str | None:
         """Whether ``key`` and the message agree on who sent it and whom it is for."""
-        fields = topic.fields(key)
-        if topic.sender is not None:
-            sender = fields.get(topic.sender, "")
-            if not sender.isdigit():
+        sender, target = _key_ids(topic, key)
+        if sender is not None:
+            if sender < 0:
                 return f"malformed key: no sender module in {key}"
-            if int(sender) != msg.header.src:
+            if sender != msg.header.src:
                 return f"forged sender: the header says {msg.header.src}, the key {sender}"
-        target = fields.get("module")
-        if (target is not None and topic.sender != "module"
-                and "target_module" in msg.DESCRIPTOR.fields_by_name
-                and target != str(msg.target_module)):
+        if target is not None and target != str(msg.target_module):
             return f"misaddressed: the key names module {target}, the message {msg.target_module}"
         return None
 
@@ -155,8 +200,8 @@ class Node:
         send (``(topic, "impersonated")``); its own subscriptions never see such a message."""
         self._guarded.extend(keyexprs)
         self._is_own.clear()
-        for keyexpr in keyexprs:
-            self.transport.subscribe(keyexpr, self._on_own)
+        for keyexpr in keyexprs:   # its own publications need not come back to be recognised
+            self.transport.subscribe_others(keyexpr, self._on_own)
 
     def _own_key(self, key: str) -> bool:
         own = self._is_own.get(key)

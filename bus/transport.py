@@ -11,7 +11,8 @@ against each):
   (congestion blocks instead).
 * a subscription sees every later publication whose key matches its key
   expression (``*`` is one chunk, ``**`` zero or more), including the
-  subscriber's own publications.
+  subscriber's own publications; one made with ``subscribe_others`` skips
+  them where the backend can tell (``local``, ``zenoh``).
 * callbacks may run on a transport thread; they must be quick and may publish.
 * a liveliness token is visible to watchers until it is undeclared or its
   owner's transport closes; a watcher first hears of the tokens alive when it
@@ -103,6 +104,12 @@ class Transport(ABC):
     @abstractmethod
     def subscribe(self, keyexpr: str, callback: SampleCallback) -> Handle:
         """Call ``callback(key, payload)`` for every publication matching ``keyexpr``."""
+
+    def subscribe_others(self, keyexpr: str, callback: SampleCallback) -> Handle:
+        """Like :meth:`subscribe`, without this participant's own publications where the
+        backend can tell them apart; this default cannot, so it delivers them too (a caller
+        that must not count its own recognises them itself, as ``Node.guard_own`` does)."""
+        return self.subscribe(keyexpr, callback)
 
     @abstractmethod
     def declare_token(self, key: str) -> Handle:

@@ -160,6 +160,18 @@ def test_decode_rejects_other_schema_versions(topic: Topic, schema: int):
         decode(topic, payload)
 
 
+def test_decode_of_the_same_payload_again_gives_the_same_message_or_the_same_refusal():
+    payload = _encoded(_fill(DRIVE.message()))
+    first = decode(DRIVE, payload)
+    assert decode(DRIVE, payload) is first
+    assert decode(DRIVE, bytearray(payload)) is not first     # only immutable bytes are shared
+    with pytest.raises(MalformedMessage):   # the same bytes read as another topic: read again
+        decode(SENSE, payload)
+    for _ in range(2):
+        with pytest.raises(MalformedMessage, match="schema version 0"):
+            decode(DRIVE, b"")
+
+
 @pytest.mark.parametrize("topic", TOPICS, ids=lambda t: t.name)
 def test_decode_rejects_a_missing_header(topic: Topic):
     with pytest.raises(MalformedMessage, match="schema version 0"):

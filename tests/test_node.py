@@ -55,6 +55,22 @@ class TestNode:
         assert "listener" in logged[0].getMessage() and key in logged[0].getMessage()
         assert got == [(0.5, key)]  # the valid message still got through
 
+    def test_another_participant_on_own_key_is_impersonation_own_traffic_is_not(self):
+        channel = f"test-{uuid.uuid4()}"
+        owner = Node(LocalTransport(channel=channel), ROBOT, src=3, name="owner")
+        rogue = Node(LocalTransport(channel=channel), ROBOT, src=3, name="rogue")
+        got: list[float] = []
+        owner.guard_own(JOINT_STATE.keyexpr(ROBOT, src=3))
+        owner.subscribe(JOINT_STATE, lambda msg, key: got.append(msg.angle_rad))
+        for i in range(600):    # more than a node remembers of its own
+            owner.publish(JOINT_STATE, _state(i * 1e-3))
+        rogue.publish(JOINT_STATE, _state(2.5))
+        rogue.close()
+        owner.close()
+
+        assert owner.dropped == {("joint_state", "impersonated"): 1}
+        assert len(got) == 600 and 2.5 not in got
+
     def test_each_kind_of_drop_is_logged_once(self, transport, caplog):
         node = Node(transport, ROBOT, src=0)
         got = []

@@ -213,6 +213,20 @@ class TestBackToBack:
         assert wait_for(lambda: mine.has(b"me"))
         assert mine.items == [(key, b"me")]
 
+    def test_subscribe_others_skips_own_publications(self, make):
+        a, b = make(), make()
+        key = f"{prefix()}/guarded"
+        others, everyone = Inbox(), Inbox()
+        a.subscribe_others(key, others)
+        a.subscribe(key, everyone)
+        settle(b, key, others)
+
+        a.publish(key, b"mine")
+        b.publish(key, b"theirs")
+        assert wait_for(lambda: everyone.has(b"mine") and everyone.has(b"theirs"))
+        assert wait_for(lambda: others.has(b"theirs"))
+        assert others.payloads == [b"theirs"], "its own publication came back"
+
     def test_single_and_multi_chunk_wildcards(self, make):
         a, b = make(), make()
         p = prefix()

@@ -36,19 +36,22 @@ class LocalHub:
     def __init__(self) -> None:
         self._lock = threading.RLock()
         self._ids = itertools.count()
-        self._subs: dict[int, tuple[str, SampleCallback]] = {}
+        self._subs: dict[int, tuple[str, SampleCallback, object]] = {}   # expr, callback, deaf to
         self._watchers: dict[int, tuple[str, TokenCallback]] = {}
         self._tokens: dict[str, int] = {}
-        self._route_cache: dict[str, list[SampleCallback]] = {}
+        self._route_cache: dict[str, list[tuple[SampleCallback, object]]] = {}
         self._post = DeliveryFifo().post
 
     # -- delivery ---------------------------------------------------------
-    def publish(self, key: str, payload: bytes) -> None:
+    def publish(self, key: str, payload: bytes, sender: object = None) -> None:
+        """Deliver to every matching subscription but those deaf to ``sender``."""
         with self._lock:
-            targets = self._route_cache.get(key)
-            if targets is None:
-                targets = [cb for expr, cb in self._subs.values() if keyexpr_matches(expr, key)]
-                self._route_cache[key] = targets
+            routes = self._route_cache.get(key)
+            if routes is None:
+                routes = [(cb, deaf) for expr, cb, deaf in self._subs.values()
+                          if keyexpr_matches(expr, key)]
+                self._route_cache[key] = routes
+        targets = [cb for cb, deaf in routes if deaf is None or deaf is not sender]
 
         def deliver() -> None:
             for callback in targets:
@@ -56,10 +59,11 @@ class LocalHub:
 
         self._post(deliver)
 
-    def subscribe(self, keyexpr: str, callback: SampleCallback) -> int:
+    def subscribe(self, keyexpr: str, callback: SampleCallback, deaf_to: object = None) -> int:
+        """Subscribe; publications whose ``sender`` is ``deaf_to`` (if given) are skipped."""
         with self._lock:
             sid = next(self._ids)
-            self._subs[sid] = (keyexpr, callback)
+            self._subs[sid] = (keyexpr, callback, deaf_to)
             self._route_cache.clear()
             return sid
 
@@ -125,11 +129,17 @@ class LocalTransport(Transport):
 
     def publish(self, key: str, payload: bytes) -> None:
         self._check_open()
-        self._hub.publish(key, bytes(payload))
+        self._hub.publish(key, bytes(payload), self)
 
     def subscribe(self, keyexpr: str, callback: SampleCallback) -> Handle:
         self._check_open()
         sid = self._hub.subscribe(keyexpr, callback)
+        return self._keep(lambda: self._hub.unsubscribe(sid))
+
+    def subscribe_others(self, keyexpr: str, callback: SampleCallback) -> Handle:
+        """Publications of other transports only (this one's are skipped in the hub)."""
+        self._check_open()
+        sid = self._hub.subscribe(keyexpr, callback, deaf_to=self)
         return self._keep(lambda: self._hub.unsubscribe(sid))
 
     def declare_token(self, key: str) -> Handle:

@@ -98,12 +98,20 @@ class ZenohTransport(Transport):
         publisher.put(payload)
 
     def subscribe(self, keyexpr: str, callback: SampleCallback) -> Handle:
+        return self._subscribe(keyexpr, callback, zenoh.Locality.ANY)
+
+    def subscribe_others(self, keyexpr: str, callback: SampleCallback) -> Handle:
+        """Samples from other sessions only (Zenoh's ``allowed_origin=REMOTE``)."""
+        return self._subscribe(keyexpr, callback, zenoh.Locality.REMOTE)
+
+    def _subscribe(self, keyexpr: str, callback: SampleCallback, origin: zenoh.Locality) -> Handle:
         self._check_open()
 
         def on_sample(sample: zenoh.Sample) -> None:
             callback(str(sample.key_expr), sample.payload.to_bytes())
 
-        handle = _ZenohHandle(self._session.declare_subscriber(keyexpr, _direct(on_sample)))
+        handle = _ZenohHandle(self._session.declare_subscriber(keyexpr, _direct(on_sample),
+                                                               allowed_origin=origin))
         self._handles.append(handle)
         return handle
 

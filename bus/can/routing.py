@@ -57,6 +57,15 @@ class RobotBusOnCan(Transport):
         (self.can if self._on_can(key) else self.inner).publish(key, payload)
 
     def subscribe(self, keyexpr: str, callback: SampleCallback) -> Handle:
+        return self._subscribe(keyexpr, callback, self.inner.subscribe)
+
+    def subscribe_others(self, keyexpr: str, callback: SampleCallback) -> Handle:
+        """Others' publications on the inner transport; on CAN, own frames too (delivered
+        locally: they are not verbatim, so nobody recognises them by their bytes)."""
+        return self._subscribe(keyexpr, callback, self.inner.subscribe_others)
+
+    def _subscribe(self, keyexpr: str, callback: SampleCallback,
+                   inner: Callable[[str, SampleCallback], Handle]) -> Handle:
         can_side = any(keyexprs_intersect(keyexpr, p + "**") for p in self._prefixes)
         chunks = keyexpr.split("/")
         only_can = len(chunks) > 2 and chunks[2] in CAN_PLANES and "**" not in chunks[:3]
@@ -64,7 +73,7 @@ class RobotBusOnCan(Transport):
         if can_side:
             handles.append(self.can.subscribe(keyexpr, callback))
         if not only_can:
-            handles.append(self.inner.subscribe(keyexpr, callback))
+            handles.append(inner(keyexpr, callback))
         return _Both(*handles)
 
     def declare_token(self, key: str) -> Handle:
