@@ -251,11 +251,17 @@ def _latch_action(msg: Message) -> str | None:
     return None
 
 
-def _sense_sane(msg: Message) -> str | None:
+def _senses_sane(msg: Message) -> str | None:
     if msg.period_ns == 0:
         return "out-of-range period_ns 0"
-    if not (math.isfinite(msg.clock_offset_s) and math.isfinite(msg.clock_rate)):
-        return f"non-finite clock ({msg.clock_offset_s}, {msg.clock_rate})"
+    modules: set[int] = set()
+    for sense in msg.senses:
+        if not (math.isfinite(sense.clock_offset_s) and math.isfinite(sense.clock_rate)):
+            return (f"non-finite clock of module {sense.module} "
+                    f"({sense.clock_offset_s}, {sense.clock_rate})")
+        if sense.module in modules:
+            return f"conflicting senses: two parts for module {sense.module}"
+        modules.add(sense.module)
     return None
 
 
@@ -455,7 +461,7 @@ TOPOLOGY = Topic(
         CanField("seq", 16),
     )),
 )
-SENSE = Topic("sense", Plane.HW, "{module}/sense", pb.Sense, _sense_sane)
+SENSES = Topic("senses", Plane.HW, "senses", pb.SenseFrame, _senses_sane)
 DRIVE = Topic(
     "drive", Plane.HW, "{module}/drive", pb.Drive,
     _all(_finite("setpoint_rad", "torque_limit_nm"), _torque_non_negative), sender="module",
@@ -472,7 +478,7 @@ LIVELINESS_SEEN = Topic("liveliness_seen", Plane.DEBUG, "liveliness/{src}", pb.L
 
 TOPICS: tuple[Topic, ...] = (
     JOINT_STATE, JOINT_COMMAND, MISSION, PHASE, ELECTION, SLOT_ASSIGN, SLOT_SYNC, IR_SAMPLES,
-    LATCH_COMMAND, LATCH_REPORT, FACE_CONTACT, TOPOLOGY, SENSE, DRIVE, SIM_STATUS, SIM_CONTROL,
+    LATCH_COMMAND, LATCH_REPORT, FACE_CONTACT, TOPOLOGY, SENSES, DRIVE, SIM_STATUS, SIM_CONTROL,
     SIM_CLOCK, CAN_TICK, TRUTH, CAN_FRAME, COORDINATOR_DEBUG, LIVELINESS_SEEN,
 )
 

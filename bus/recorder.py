@@ -27,7 +27,7 @@ from pathlib import Path
 
 from google.protobuf.message import Message
 
-from bus.catalogue import (SCHEMA_VERSION, SENSE, SIM_STATUS, TRUTH, Topic, decode,
+from bus.catalogue import (SCHEMA_VERSION, SENSES, SIM_STATUS, TRUTH, Topic, decode,
                            file_descriptor_set, liveliness_key, topic_of_key)
 from bus.errors import LogError, MalformedMessage, PolybotError
 from bus.log.reader import ChannelInfo, LogInfo, LogReader, open_polybot_log
@@ -48,7 +48,7 @@ MAX_CHANNELS = 8192      # the catalogue's keys: a flood of made-up module ids i
 QUEUE_MESSAGES = 4096    # received, not yet written: past it, the receive thread waits
 BATCH, BATCH_WAIT_S = 64, 0.01    # the writer thread takes what came in batches
 MALFORMED_SUFFIX = "/malformed"
-CLOCKS = (SENSE, TRUTH, SIM_STATUS)   # the physics server's: their stamps are the sim clock
+CLOCKS = (SENSES, TRUTH, SIM_STATUS)   # the physics server's: their stamps are the sim clock
 LOG_DESCRIPTION = "logs/recorder-description.json"
 """Where a run folder keeps the recorder's ``--describe`` file."""
 

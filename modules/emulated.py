@@ -1,7 +1,7 @@
 """The hardware interface implemented over the hardware plane.
 
-Each control tick the physics server's :data:`~bus.catalogue.SENSE` message
-fills the wires (encoder counts, the sim clock that drives the local
+Each control tick this module's part of the physics server's
+:data:`~bus.catalogue.SENSES` frame fills the wires (encoder counts, the sim clock that drives the local
 oscillator); :meth:`EmulatedSegment.flush` sends the motor drive back.
 """
 
@@ -15,7 +15,7 @@ from modules.hardware import (Clock, FaceLink, IrHardware, Joint, LatchHardware,
 
 
 class EmulatedClock(Clock):
-    """local = offset + rate * sim time; the oscillator's figures come in each ``Sense``."""
+    """local = offset + rate * sim time; the oscillator's figures come in each tick's wires."""
 
     def __init__(self) -> None:
         self.offset_s = 0.0
@@ -102,11 +102,11 @@ class EmulatedSegment(SegmentHardware):
         self.tick = 0
         self._frames_counted = 0
 
-    def load(self, sense: pb.Sense) -> None:
-        """Latch this tick's wires."""
-        self.tick = sense.tick
+    def load(self, frame: pb.SenseFrame, sense: pb.Sense) -> None:
+        """Latch this tick's wires: this module's part of the tick's frame."""
+        self.tick = frame.tick
         self.clock.offset_s, self.clock.rate = sense.clock_offset_s, sense.clock_rate
-        self.clock.sim_s = sense.header.stamp_ns / 1e9
+        self.clock.sim_s = frame.header.stamp_ns / 1e9
         self.joint.counts = sense.encoder_counts
         self.ir.returned = [(p.id, p.counts) for p in sense.photo]
         for ls in sense.latches:

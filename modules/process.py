@@ -10,7 +10,7 @@ import sys
 import time
 from pathlib import Path
 
-from bus.catalogue import SENSE, liveliness_key
+from bus.catalogue import SENSES, liveliness_key
 from bus.errors import PolybotError
 from bus.can.clock import FollowingClock
 from bus.child import (add_zenoh_args, exit_on_signals, open_child_transport, watch_parent,
@@ -45,8 +45,7 @@ def main(argv: list[str] | None = None) -> int:
                 name=f"module {config.firmware.module_id}")
     runtime: ModuleRuntime | None = None
     try:
-        node.subscribe(SENSE, lambda sense, key: clock.mark(sense.header.stamp_ns),
-                       SENSE.key(fw.robot, module=fw.module_id))
+        node.subscribe(SENSES, lambda frame, key: clock.mark(frame.header.stamp_ns))
         runtime = ModuleRuntime(node, config)
         supervisor_gone = watch_parent(node, liveliness_key(config.firmware.robot, "supervisor", "*"))
         while not (runtime.finished or stop.is_set() or supervisor_gone.is_set()):

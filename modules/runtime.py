@@ -7,7 +7,7 @@ import logging
 from google.protobuf.message import Message
 
 from bus.catalogue import (COORDINATOR_DEBUG, ELECTION, JOINT_COMMAND, LATCH_COMMAND,
-                           LIVELINESS_SEEN, PHASE, SENSE, SIM_STATUS, SLOT_ASSIGN, SLOT_SYNC,
+                           LIVELINESS_SEEN, PHASE, SENSES, SIM_STATUS, SLOT_ASSIGN, SLOT_SYNC,
                            TOPOLOGY, Topic, liveliness_key, sender_keyexprs)
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
@@ -59,16 +59,24 @@ class ModuleRuntime:
             self.port.listen(topic)
         node.watch(liveliness_key(fw.robot, "module", "*"), self._on_token)
         node.subscribe(SIM_STATUS, self._on_status)
-        node.subscribe(SENSE, self._on_sense, SENSE.key(fw.robot, module=fw.module_id))
+        node.subscribe(SENSES, self._on_senses)
         node.guard_own(*sender_keyexprs(fw.robot, fw.module_id))
         # Declared last: whoever sees the token can count on the subscriptions.
         self.token = node.token(liveliness_key(fw.robot, "module", fw.module_id))
 
-    def _on_sense(self, sense: pb.Sense, key: str) -> None:
-        self.node.stamp_ns = sense.header.stamp_ns
-        self.hw.load(sense)
+    def _on_senses(self, frame: pb.SenseFrame, key: str) -> None:
+        """A tick: run it if the frame has this module's wires (it has not while the physics
+        server does not count this module live)."""
+        for sense in frame.senses:
+            if sense.module == self.module_id:
+                self._tick(frame, sense)
+                return
+
+    def _tick(self, frame: pb.SenseFrame, sense: pb.Sense) -> None:
+        self.node.stamp_ns = frame.header.stamp_ns
+        self.hw.load(frame, sense)
         self.ir.receive(self.hw.ir.levels())
-        messages = self._from_the_robot(self.port.receive(sense.header.stamp_ns))
+        messages = self._from_the_robot(self.port.receive(frame.header.stamp_ns))
         for topic, msg in messages:
             if topic is ELECTION:
                 term = self.elector.term
@@ -100,7 +108,7 @@ class ModuleRuntime:
                                                      live_count=len(self.elector.live)))
                 self._announce = False
             self.coordinator.tick(now, messages)
-        self._plan_ir(sense.period_ns)
+        self._plan_ir(frame.period_ns)
         self.hw.flush()
         self.ticks += 1
 

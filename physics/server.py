@@ -1,7 +1,7 @@
 """The physics server: steps MuJoCo and plays the real world for the modules.
 
-Each control tick it sends every live module its wires (:data:`SENSE`: the
-encoder and the sim clock), collects their motor drives (:data:`DRIVE`),
+Each control tick it sends every live module its wires in one frame
+(:data:`SENSES`: each module's encoder and the sim clock), collects their motor drives (:data:`DRIVE`),
 applies them in module-id order and steps MuJoCo ``ticks_per_control``
 times. In ``lockstep`` mode it waits for every live module's drive before it
 advances; in ``realtime`` mode it keeps to the wall clock and uses whatever
@@ -20,7 +20,7 @@ from collections.abc import Callable
 import mujoco
 import numpy as np
 
-from bus.catalogue import CAN_TICK, DRIVE, SENSE, SIM_CONTROL, SIM_STATUS, TRUTH, liveliness_key
+from bus.catalogue import CAN_TICK, DRIVE, SENSES, SIM_CONTROL, SIM_STATUS, TRUTH, liveliness_key
 from bus.errors import RunError
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
@@ -107,7 +107,7 @@ class PhysicsServer:
         self.abort = threading.Event()   # set from a signal handler: stop at the next tick
 
         robot = scenario.robot
-        node.guard_own(SENSE.keyexpr(robot), TRUTH.key(robot), SIM_STATUS.key(robot),
+        node.guard_own(SENSES.key(robot), TRUTH.key(robot), SIM_STATUS.key(robot),
                        CAN_TICK.key(robot))
         node.subscribe(DRIVE, self._on_drive)
         node.subscribe(SIM_CONTROL, self._on_control)
@@ -187,17 +187,19 @@ class PhysicsServer:
         self.node.publish(TRUTH, msg)
 
     def _publish_senses(self) -> None:
+        """Every live module's wires in one frame (one message a tick, not one a module)."""
+        frame = pb.SenseFrame(tick=self.tick, period_ns=self.period_ns)
         for module in sorted(self.live):
             q = self.data.qpos[self.index.joint_qpos[module]]
             motor = q + self.motor[module] - self.output_target[module]
             hw = self.hardware[module]
             sensed = motor + hw.encoder_bias_rad
-            self.node.publish(SENSE, pb.Sense(
-                tick=self.tick, encoder_counts=int(round(sensed * self.counts_per_rad)),
-                period_ns=self.period_ns, photo=self.photo.pop(module, ()),
-                latches=self.connectors.sense(module), ir_rx=self.ir_rx.pop(module, ()),
-                clock_offset_s=hw.clock_offset_s, clock_rate=1.0 + hw.clock_drift_ppm * 1e-6),
-                module=module)
+            frame.senses.add(
+                module=module, encoder_counts=int(round(sensed * self.counts_per_rad)),
+                photo=self.photo.pop(module, ()), latches=self.connectors.sense(module),
+                ir_rx=self.ir_rx.pop(module, ()),
+                clock_offset_s=hw.clock_offset_s, clock_rate=1.0 + hw.clock_drift_ppm * 1e-6)
+        self.node.publish(SENSES, frame)
 
     def _publish_can_tick(self) -> None:
         """The frames each module put on the CAN bus during this tick, once all drives are in."""

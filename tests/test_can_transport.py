@@ -192,7 +192,7 @@ class TestCanBackToBack:
         with pytest.raises(TransportError, match="liveliness"):
             a.transport.declare_token(f"polybot/{ROBOT}/live/module/3")
         with pytest.raises(TransportError, match="only robot-bus"):
-            a.transport.publish(f"polybot/{ROBOT}/hw/3/sense", b"")
+            a.transport.publish(f"polybot/{ROBOT}/hw/senses", b"")
         with pytest.raises(TransportError, match="names sender 4"):
             a.publish(JOINT_STATE, _state(1), src=4)   # module 3 cannot speak for 4
 

@@ -13,7 +13,7 @@ from google.protobuf.message import Message
 from bus.backends.local import LocalTransport
 from bus.catalogue import (
     DRIVE,
-    SENSE,
+    SENSES,
     JOINT_COMMAND,
     JOINT_STATE,
     SCHEMA_VERSION,
@@ -166,7 +166,7 @@ def test_decode_of_the_same_payload_again_gives_the_same_message_or_the_same_ref
     assert decode(DRIVE, payload) is first
     assert decode(DRIVE, bytearray(payload)) is not first     # only immutable bytes are shared
     with pytest.raises(MalformedMessage):   # the same bytes read as another topic: read again
-        decode(SENSE, payload)
+        decode(SENSES, payload)
     for _ in range(2):
         with pytest.raises(MalformedMessage, match="schema version 0"):
             decode(DRIVE, b"")
@@ -281,7 +281,7 @@ def test_every_robot_bus_key_names_its_sender():
     for topic in TOPICS:
         if topic.plane.value == "bus":
             assert topic.sender == "src" and topic.path.split("/")[1] == "{src}", topic.name
-    assert DRIVE.sender == "module" and SENSE.sender is None
+    assert DRIVE.sender == "module" and SENSES.sender is None
 
 
 # --------------------------------------------------------------- CAN layouts

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from bus.catalogue import DRIVE, JOINT_COMMAND, SENSE, SIM_CONTROL, SIM_STATUS, TOPICS, TRUTH, Plane
+from bus.catalogue import DRIVE, JOINT_COMMAND, SENSES, SIM_CONTROL, SIM_STATUS, TOPICS, TRUTH, Plane
 from bus.errors import PolybotError
 from bus.transport import keyexpr_matches
 from deploy.hosts import certs, protocol
@@ -154,7 +154,7 @@ def test_a_module_publishes_only_its_own_keys() -> None:
 
 def test_only_physics_publishes_sense_and_truth_and_only_the_supervisor_sim_control() -> None:
     identities = ["physics", "supervisor", "recorder"] + [f"module-{m}" for m in (1, 2, 7)]
-    for key, owner in ((SENSE.key(ROBOT, module=2), "physics"), (TRUTH.key(ROBOT), "physics"),
+    for key, owner in ((SENSES.key(ROBOT), "physics"), (TRUTH.key(ROBOT), "physics"),
                        (SIM_STATUS.key(ROBOT), "physics"), (SIM_CONTROL.key(ROBOT), "supervisor")):
         assert [i for i in identities if _may_publish(i, key)] == [owner], key
 

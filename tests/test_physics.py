@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from bus.catalogue import DRIVE, SENSE, SIM_STATUS, liveliness_key
+from bus.catalogue import DRIVE, SENSES, SIM_STATUS, liveliness_key
 from bus.errors import RunError
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
@@ -99,19 +99,28 @@ def test_interface_slop_is_seeded_small_and_keeps_a_planar_robot_planar() -> Non
 
 
 class FakeModule:
-    """Answers every Sense with a fixed setpoint, like a firmware that holds a pose."""
+    """Answers every tick that has its wires with a fixed setpoint, like a firmware that holds
+    a pose."""
 
     def __init__(self, node: Node, module_id: int, setpoint: float) -> None:
         self.node, self.module_id, self.setpoint = node, module_id, setpoint
         self.ticks: list[int] = []
-        node.subscribe(SENSE, self.on_sense, SENSE.key("t", module=module_id))
+        node.subscribe(SENSES, self.on_senses)
         self.token = node.token(liveliness_key("t", "module", module_id))
 
-    def on_sense(self, msg: pb.Sense, key: str) -> None:
+    def on_senses(self, msg: pb.SenseFrame, key: str) -> None:
+        if self.module_id not in [s.module for s in msg.senses]:
+            return
         self.ticks.append(msg.tick)
         self.node.stamp_ns = msg.header.stamp_ns
         self.node.publish(DRIVE, pb.Drive(tick=msg.tick, setpoint_rad=self.setpoint,
                                           torque_limit_nm=5.0), module=self.module_id)
+
+
+def own_part(frame: pb.SenseFrame, module: int) -> pb.Sense:
+    """One module's wires in a tick's frame."""
+    (part,) = [s for s in frame.senses if s.module == module]
+    return part
 
 
 def test_lockstep_runs_every_tick_with_every_module_and_applies_drives() -> None:
@@ -211,7 +220,7 @@ def test_encoder_counts_follow_the_joint() -> None:
     senses: list[pb.Sense] = []
     with local_nodes(2) as nodes:
         mod = FakeModule(nodes[1], 1, 0.5)
-        nodes[1].subscribe(SENSE, lambda m, k: senses.append(m))
+        nodes[1].subscribe(SENSES, lambda m, k: senses.append(own_part(m, 1)))
         server = PhysicsServer(nodes[0], sc, "lockstep")
         server.run()
         cpr = sc.generation.encoder_counts_per_rev
@@ -250,7 +259,7 @@ def test_backlash_and_encoder_bias_make_the_encoder_disagree_with_the_joint() ->
     senses: list[pb.Sense] = []
     with local_nodes(2) as nodes:
         FakeModule(nodes[1], 1, 0.3)
-        nodes[1].subscribe(SENSE, lambda m, k: senses.append(m))
+        nodes[1].subscribe(SENSES, lambda m, k: senses.append(own_part(m, 1)))
         server = PhysicsServer(nodes[0], sc, "lockstep")
         server.run()
         hw = server.hardware[1]

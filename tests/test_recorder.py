@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from bus.catalogue import SCHEMA_VERSION, JOINT_STATE, SENSE
+from bus.catalogue import SCHEMA_VERSION, JOINT_STATE, SENSES
 from bus.errors import LogError
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
@@ -26,8 +26,9 @@ def record(path: Path, n: int) -> None:
         for i in range(n):
             sender.stamp_ns = i * 20_000_000
             sender.publish(JOINT_STATE, pb.JointState(angle_rad=i * 1e-3), module=3)
-            sender.publish(SENSE, pb.Sense(tick=i, encoder_counts=i, period_ns=20_000_000),
-                           module=3)
+            frame = pb.SenseFrame(tick=i, period_ns=20_000_000)
+            frame.senses.add(module=3, encoder_counts=i)
+            sender.publish(SENSES, frame)
         sender.transport.publish("polybot/rec/bus/joint_state/3", b"\xffnot protobuf")
     finally:
         sender.close()
@@ -72,11 +73,11 @@ def test_chunks_are_small_so_a_killed_run_loses_little(tmp_path: Path) -> None:
     log_path = tmp_path / "log.mcap"
     log = McapLog(log_path, "rec")
     try:
-        sense = pb.Sense(tick=1, period_ns=20_000_000)
-        sense.header.schema = SCHEMA_VERSION
-        payload = sense.SerializeToString()
+        frame = pb.SenseFrame(tick=1, period_ns=20_000_000)
+        frame.header.schema = SCHEMA_VERSION
+        payload = frame.SerializeToString()
         for _ in range(20000):
-            log.write("polybot/rec/hw/1/sense", payload)
+            log.write("polybot/rec/hw/senses", payload)
         assert log_path.stat().st_size > 0, "chunks reach the disk while the run goes on"
     finally:
         log.close()

@@ -16,7 +16,7 @@ import pytest
 from google.protobuf import descriptor_pb2
 from mcap.reader import make_reader
 
-from bus.catalogue import JOINT_COMMAND, PHASE, SENSE
+from bus.catalogue import JOINT_COMMAND, PHASE, SENSES
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
 from bus.transport import open_transport
@@ -111,9 +111,9 @@ def test_grow_arm_log_carries_protobuf_schemas(grow_run) -> None:
             assert s.encoding == "protobuf"
             fds = descriptor_pb2.FileDescriptorSet.FromString(s.data)
             assert any(s.name.split(".")[-1] in [m.name for m in f.message_type] for f in fds.file)
-        assert {"polybot.v1.JointState", "polybot.v1.Sense", "polybot.v1.Drive",
+        assert {"polybot.v1.JointState", "polybot.v1.SenseFrame", "polybot.v1.Drive",
                 "polybot.v1.Truth"} <= set(schemas)
-        assert {"polybot/grow/hw/3/sense", "polybot/grow/hw/3/drive",
+        assert {"polybot/grow/hw/senses", "polybot/grow/hw/3/drive",
                 "polybot/grow/bus/joint_state/3", "polybot/grow/bus/joint_cmd/1/3",
                 "polybot/grow/truth/state", "polybot/grow/bus/mission/1"} <= topics
         assert all(c.message_encoding == "protobuf" for c in summary.channels.values())
@@ -123,7 +123,7 @@ def test_inspect_lists_channels(grow_run) -> None:
     _, out = grow_run
     done = run_polybot("inspect", str(out))
     assert done.returncode == 0, done.stderr
-    assert "polybot/grow/hw/1/sense" in done.stdout and "polybot.v1.Sense" in done.stdout
+    assert "polybot/grow/hw/senses" in done.stdout and "polybot.v1.SenseFrame" in done.stdout
     total = int(re.search(r"(\d+) messages on", done.stdout).group(1))
     assert total == len(read_messages(out / "log.mcap", skip_sim=False))
 
@@ -225,7 +225,7 @@ def test_garbage_on_the_bus_is_counted_logged_once_and_dropped(tmp_path: Path) -
         try:
             for _ in range(20):
                 transport.publish(JOINT_COMMAND.key("longhold", src=1, module=3), b"\xff\x00garbage")
-                transport.publish(SENSE.key("longhold", module=3), b"\x12\x34")
+                transport.publish(SENSES.key("longhold"), b"\x12\x34")
             bad_schema = pb.JointCommand(target_module=3, epoch=1, angle_rad=0.1)
             bad_schema.header.schema = 42
             transport.publish(JOINT_COMMAND.key("longhold", src=1, module=3), bad_schema.SerializeToString())
@@ -243,7 +243,7 @@ def test_garbage_on_the_bus_is_counted_logged_once_and_dropped(tmp_path: Path) -
         proc.communicate(timeout=10)
     log = (out / "logs" / "module-3.log").read_text()
     assert log.count("dropped joint_cmd message") >= 3, log     # garbage, schema, NaN: one line each
-    assert log.count("undecodable bytes") == 2, log              # once for joint_cmd, once for sense
+    assert log.count("undecodable bytes") == 2, log              # once for joint_cmd, once for senses
     assert "schema version 42" in log and "nan" in log.lower()
     assert "out-of-range angle" in log
     assert not _wait_gone(children, 1.0)

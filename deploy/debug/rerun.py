@@ -4,7 +4,7 @@ After openpilot's process replay: a process kind declares its inputs and
 its outputs (:class:`ProcessConfig`). Module N's firmware, and its
 coordinator role when it held one, run in this process over a
 :class:`~deploy.debug.feed.RecordedTransport` that feeds only its recorded
-inputs (its ``Sense`` frames, the robot-bus messages others sent, the sim
+inputs (the ``SenseFrame`` of each tick, the robot-bus messages others sent, the sim
 status) in the log's order; lockstep makes that exact, since each tick takes
 only the bus messages stamped before it. Every output (its ``Drive``, the
 robot-bus messages it sent, its debug channel) is compared field by field
@@ -24,7 +24,7 @@ from pathlib import Path
 
 from google.protobuf.message import DecodeError, Message
 
-from bus.catalogue import (CAN_FRAME, DRIVE, LIVELINESS_SEEN, SENSE, SIM_STATUS, Plane,
+from bus.catalogue import (CAN_FRAME, DRIVE, LIVELINESS_SEEN, SENSES, SIM_STATUS, Plane,
                            Topic, liveliness_key, module_of_key, topic_of_key)
 from bus.errors import LogError
 from bus.log.reader import LogReader
@@ -54,12 +54,12 @@ MODULE = ProcessConfig(
     name="module",
     # Its wires, what the others sent on the robot bus (whatever carried it), the sim status.
     inputs=lambda t, key_module, src, n: ((t.plane is Plane.BUS and src != n)
-                                          or (t is SENSE and key_module == n) or t is SIM_STATUS),
+                                          or t is SENSES or t is SIM_STATUS),
     # Its motor drive, what it sent on the robot bus and the debug plane (its debug channel
     # and the liveliness changes it saw: fed back, as tokens, at the tick it saw them).
     outputs=lambda t, key_module, src, n: (((t.plane in (Plane.BUS, Plane.DEBUG))
                                             and src == n) or (t is DRIVE and key_module == n)),
-    trigger=SENSE,
+    trigger=SENSES,
 )
 
 
@@ -169,7 +169,7 @@ def rerun(path: str | Path, module: int, until_s: float | None = None,
             if diff is not None and (not first or stamp < first[0].stamp_ns):
                 first[:] = [Divergence(ticks.get(stamp, stamp // _period(meta)), stamp, key, diff)]
 
-    # A tick's Sense waits until the log moves past its time: the module's own
+    # A tick's wires wait until the log moves past its time: the module's own
     # record of the liveliness changes it applied at that tick comes after it.
     pending: tuple[str, bytes, int] | None = None
     changes: list[tuple[int, bool]] = []
@@ -183,10 +183,13 @@ def rerun(path: str | Path, module: int, until_s: float | None = None,
 
     def tick(sense: tuple[str, bytes, int]) -> None:
         key, data, stamp = sense
+        frame = SENSES.message.FromString(data)
+        if all(part.module != module for part in frame.senses):
+            return      # not a tick of this module's: the physics server no longer had it live
         for peer, alive in changes:
             transport.token_event(liveliness_key(robot, "module", peer), alive)
         changes.clear()
-        ticks[stamp] = SENSE.message.FromString(data).tick
+        ticks[stamp] = frame.tick
         senses.append(stamp)
         result.ticks += 1
         step(key, data)
@@ -291,7 +294,7 @@ def _wanted(topic: str, module: int) -> bool:
         return False
     plane = parts[2]
     if plane == "hw":
-        return parts[3] == str(module)
+        return parts[3] in (str(module), SENSES.path)
     return plane in ("bus", "debug") or topic.endswith("/sim/status")
 
 

@@ -5,9 +5,9 @@ do, and nothing else:
 
 * ``module-<k>``: publish the robot-bus keys that name it as sender
   (``bus/<topic>/<k>[/...]``, see ``bus/catalogue.py``) and its own
-  ``hw/<k>/drive``; hear the robot bus, its own ``hw/<k>/sense`` and the sim
-  status; never ground truth.
-* ``physics``: publish every ``hw/<id>/sense``, ``truth/...`` and ``sim/status``;
+  ``hw/<k>/drive``; hear the robot bus, the wires frame ``hw/senses`` (every
+  module's wires: one message a tick) and the sim status; never ground truth.
+* ``physics``: publish ``hw/senses``, ``truth/...`` and ``sim/status``;
   hear the drives and ``sim/control``.
 * ``supervisor``: publish ``sim/control``; hear the robot bus, the sim
   status and truth (it judges the run).
@@ -25,7 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from bus.catalogue import (DRIVE, SENSE, SIM_CONTROL, SIM_STATUS, TRUTH, robot_prefix,
+from bus.catalogue import (DRIVE, SENSES, SIM_CONTROL, SIM_STATUS, TRUTH, robot_prefix,
                            sender_keyexprs)
 from deploy.hosts.certs import ROLE_IDENTITIES, host_identity
 from deploy.hosts.placement import Placement
@@ -75,10 +75,10 @@ def role_rights(identity: str, robot: str) -> Rights:
     if identity.startswith("module-"):
         k = int(identity.removeprefix("module-"))
         rights.publish(*sender_keyexprs(robot, k))
-        rights.hear(f"{r}/bus/**", SENSE.key(robot, module=k), SIM_STATUS.key(robot))
+        rights.hear(f"{r}/bus/**", SENSES.key(robot), SIM_STATUS.key(robot))
         rights.live(f"{r}/live/module/{k}", robot)
     elif identity == "physics":
-        rights.publish(SENSE.keyexpr(robot), f"{r}/truth/**", SIM_STATUS.key(robot))
+        rights.publish(SENSES.key(robot), f"{r}/truth/**", SIM_STATUS.key(robot))
         rights.hear(DRIVE.keyexpr(robot), SIM_CONTROL.key(robot))
         rights.live(f"{r}/live/physics/*", robot)
     elif identity == "supervisor":
