@@ -45,7 +45,8 @@ def main(argv: list[str] | None = None) -> int:
                 name=f"module {config.firmware.module_id}")
     runtime: ModuleRuntime | None = None
     try:
-        node.subscribe(SENSES, lambda frame, key: clock.mark(frame.header.stamp_ns))
+        if args.robot_bus == "can" and not fw.lockstep:     # only realtime CAN reads the clock
+            node.subscribe(SENSES, lambda frame, key: clock.mark(frame.header.stamp_ns))
         runtime = ModuleRuntime(node, config)
         supervisor_gone = watch_parent(node, liveliness_key(config.firmware.robot, "supervisor", "*"))
         while not (runtime.finished or stop.is_set() or supervisor_gone.is_set()):
