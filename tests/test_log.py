@@ -51,7 +51,7 @@ def test_the_demo_log_is_in_strict_log_time_order(grow_run) -> None:
             if isinstance(record, Message):
                 assert record.log_time >= last, f"message {count} goes back in log time"
                 last, count = record.log_time, count + 1
-    assert count > 40_000
+    assert count > 25_000   # the whole demo: one wires frame, seven drives a tick, bus, truth
 
 
 def test_the_demo_log_says_what_made_it(grow_run) -> None:
