@@ -11,6 +11,9 @@ $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[test]'
+	# Byte-compile the project once: each of a run's processes then starts without compiling
+	# it (an environment with PYTHONDONTWRITEBYTECODE never writes the caches itself).
+	$(PY) -m compileall -q bus coordinator deploy modules physics
 	touch $(STAMP)
 
 demo: $(STAMP)

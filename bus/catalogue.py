@@ -119,6 +119,11 @@ class Topic:
     # CAN identifier's source), on the hardware plane the module a drive
     # comes from. Access control lets an identity publish only its own keys.
     sender: str | None = None
+    # A repeated field of parts, one per receiver (the physics server's frame: one Sense a
+    # module). Decoding checks the frame; each receiver checks the part it takes
+    # (check_part), so N receivers of an N-part frame do not each check all N.
+    parts: str | None = None
+    validate_part: Validator | None = None
 
     def __post_init__(self) -> None:
         if self.sender is None and "{src}" in self.path:
@@ -254,14 +259,17 @@ def _latch_action(msg: Message) -> str | None:
 def _senses_sane(msg: Message) -> str | None:
     if msg.period_ns == 0:
         return "out-of-range period_ns 0"
-    modules: set[int] = set()
-    for sense in msg.senses:
-        if not (math.isfinite(sense.clock_offset_s) and math.isfinite(sense.clock_rate)):
-            return (f"non-finite clock of module {sense.module} "
-                    f"({sense.clock_offset_s}, {sense.clock_rate})")
-        if sense.module in modules:
-            return f"conflicting senses: two parts for module {sense.module}"
-        modules.add(sense.module)
+    modules = [sense.module for sense in msg.senses]
+    if len(set(modules)) != len(modules):
+        twice = next(m for m in modules if modules.count(m) > 1)
+        return f"conflicting senses: two parts for module {twice}"
+    return None
+
+
+def _sense_clock_finite(sense: Message) -> str | None:
+    if not (math.isfinite(sense.clock_offset_s) and math.isfinite(sense.clock_rate)):
+        return (f"non-finite clock of module {sense.module} "
+                f"({sense.clock_offset_s}, {sense.clock_rate})")
     return None
 
 
@@ -281,8 +289,9 @@ def _float_paths(descriptor: Descriptor) -> tuple[_FieldPlan, _FieldPlan]:
     return tuple(floats), tuple(nested)
 
 
-def all_finite(msg: Message) -> str | None:
-    """Every float anywhere in the message finite: no NaN or infinity reaches a receiver."""
+def all_finite(msg: Message, skip: str | None = None) -> str | None:
+    """Every float anywhere in the message (but in its field ``skip``) finite: no NaN or
+    infinity reaches a receiver."""
     floats, nested = _float_paths(msg.DESCRIPTOR)
     isfinite = math.isfinite
     for name, repeated in floats:
@@ -294,6 +303,8 @@ def all_finite(msg: Message) -> str | None:
         elif not isfinite(value):
             return f"non-finite {msg.DESCRIPTOR.name}.{name} ({value})"
     for name, repeated in nested:
+        if name == skip:
+            continue
         value = getattr(msg, name)
         for sub in (value if repeated else (value,)):
             problem = all_finite(sub)
@@ -461,7 +472,8 @@ TOPOLOGY = Topic(
         CanField("seq", 16),
     )),
 )
-SENSES = Topic("senses", Plane.HW, "senses", pb.SenseFrame, _senses_sane)
+SENSES = Topic("senses", Plane.HW, "senses", pb.SenseFrame, _senses_sane, parts="senses",
+               validate_part=_sense_clock_finite)
 DRIVE = Topic(
     "drive", Plane.HW, "{module}/drive", pb.Drive,
     _all(_finite("setpoint_rad", "torque_limit_nm"), _torque_non_negative), sender="module",
@@ -564,10 +576,28 @@ def _decode(topic: Topic, payload: bytes) -> Message:
     if problem is None and topic.validate is not None:
         problem = topic.validate(msg)
     if problem is None:
-        problem = all_finite(msg)
+        problem = all_finite(msg, skip=topic.parts)
     if problem:
         raise MalformedMessage(topic.name, problem)
     return msg
+
+
+def check_part(topic: Topic, part: Message) -> str | None:
+    """What is wrong with one part of a frame (``topic.parts``) a receiver takes, if anything:
+    the checks :func:`decode` leaves to the receiver."""
+    problem = defined_enums(part)
+    if problem is None and topic.validate_part is not None:
+        problem = topic.validate_part(part)
+    return problem if problem is not None else all_finite(part)
+
+
+def check_parts(topic: Topic, msg: Message) -> str | None:
+    """Every part of a decoded frame checked (for a reader of the whole frame: the recorder)."""
+    for part in getattr(msg, topic.parts) if topic.parts else ():
+        problem = check_part(topic, part)
+        if problem:
+            return problem
+    return None
 
 
 def file_descriptor_set() -> bytes:

@@ -8,7 +8,7 @@ from google.protobuf.message import Message
 
 from bus.catalogue import (COORDINATOR_DEBUG, ELECTION, JOINT_COMMAND, LATCH_COMMAND,
                            LIVELINESS_SEEN, PHASE, SENSES, SIM_STATUS, SLOT_ASSIGN, SLOT_SYNC,
-                           TOPOLOGY, Topic, liveliness_key, sender_keyexprs)
+                           TOPOLOGY, Topic, check_part, liveliness_key, sender_keyexprs)
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
 from coordinator.debug import DebugChannel
@@ -69,6 +69,10 @@ class ModuleRuntime:
         server does not count this module live)."""
         for sense in frame.senses:
             if sense.module == self.module_id:
+                problem = check_part(SENSES, sense)
+                if problem:
+                    self.node.drop(SENSES.name, problem, key)
+                    return
                 self._tick(frame, sense)
                 return
 

@@ -123,7 +123,10 @@ class PhysicsServer:
             self.last_drive[module] = msg
             if msg.tick == self.tick:
                 self.drives[module] = msg
-                self._cond.notify_all()
+                # Wake the loop once the barrier is whole, not at every drive (a thread
+                # switch each); a token that changes `live` wakes it on its own.
+                if self.live <= self.drives.keys():
+                    self._cond.notify_all()
 
     def _on_control(self, msg: pb.SimControl, key: str) -> None:
         if msg.command == pb.SIM_ACK:

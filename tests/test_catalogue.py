@@ -22,6 +22,8 @@ from bus.catalogue import (
     CanField,
     Plane,
     Topic,
+    check_part,
+    check_parts,
     decode,
     file_descriptor_set,
     module_of_key,
@@ -417,3 +419,23 @@ def test_file_descriptor_set_holds_the_catalogue():
     names = {f"{proto.package}.{m.name}" for m in proto.message_type}
     for topic in TOPICS:
         assert topic.schema_name in names
+
+
+def test_a_frames_parts_are_checked_by_the_receiver_that_takes_one():
+    """decode checks the frame; each module checks its own part (check_part), so a bad part
+    of another module's does not cost, or stop, this one."""
+    frame = pb.SenseFrame(tick=3, period_ns=20_000_000)
+    frame.senses.add(module=1, clock_rate=1.0)
+    frame.senses.add(module=2, clock_rate=float("nan"))
+    frame.header.schema = SCHEMA_VERSION
+    msg = decode(SENSES, frame.SerializeToString())
+    good, bad = msg.senses
+    assert check_part(SENSES, good) is None
+    assert check_part(SENSES, bad) == "non-finite clock of module 2 (0.0, nan)"
+    assert check_parts(SENSES, msg) == "non-finite clock of module 2 (0.0, nan)"
+    bad.clock_rate = 1.0
+    bad.latches.add(face=0, temperature_c=float("inf"))
+    assert check_part(SENSES, bad).startswith("non-finite")
+    frame.senses.add(module=1)
+    with pytest.raises(MalformedMessage, match="two parts for module 1"):
+        decode(SENSES, frame.SerializeToString())
