@@ -256,7 +256,9 @@ def table(report: dict[str, Any]) -> str:
             continue
         unit = row.get("unit", "")
         limit = row.get("limit")
-        lines.append(f"| {row['what']} | {_cell(row['measured'])} {unit} | "
+        wall = (f" ({row['loop_wall_s']} s for {row['sim_s']} s of sim)"
+                if "loop_wall_s" in row else "")
+        lines.append(f"| {row['what']} | {_cell(row['measured'])} {unit}{wall} | "
                      f"{_cell(row['goal'])} {unit} | {_cell(limit)} {unit} | "
                      f"{'yes' if row['met'] else '**no**'} |")
     return "\n".join(lines)

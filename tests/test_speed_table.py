@@ -21,7 +21,7 @@ def _speed_goals():
 
 REPORT = {"measured_at": "2026-12-16 21:00 UTC", "results": [
     {"goal_name": "demo_zenoh", "what": "demo over zenoh", "measured": 7.5, "goal": 10.0,
-     "limit": 160.0, "unit": "x real time", "met": False},
+     "limit": 160.0, "unit": "x real time", "met": False, "loop_wall_s": 5.7, "sim_s": 42.7},
     {"goal_name": "latency", "what": "IR to command", "unit": "ms", "met": True,
      "measured": {"p50_ms": 0.9, "p99_ms": 1.8}, "goal": {"p50_ms": 1.0, "p99_ms": 2.0},
      "limit": {"p50_ms": 0.4, "p99_ms": 1.1}},
@@ -40,7 +40,7 @@ def test_the_table_is_rewritten_between_the_markers_and_nothing_else(tmp_path: P
     text = readme.read_text()
     assert text.startswith("before\n") and text.endswith(f"{goals.END}\nafter\n")
     assert "old table" not in text
-    assert "| demo over zenoh | 7.5 x real time | 10.0 x real time | 160.0 x real time | **no** |" in text
+    assert "| demo over zenoh | 7.5 x real time (5.7 s for 42.7 s of sim) | 10.0 x real time | 160.0 x real time | **no** |" in text
     assert "| IR to command | p50 0.9 / p99 1.8 ms | p50 1.0 / p99 2.0 ms | p50 0.4 / p99 1.1 ms | yes |" in text
     assert "| eval | error: ['boom'] | | | no |" in text
 
