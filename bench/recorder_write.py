@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import subprocess
 import sys
 import tempfile
 import time
@@ -26,20 +25,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench.replay_rate import demo_run  # noqa: E402
 from bus.log.reader import LogReader  # noqa: E402
 from bus.recorder import METADATA_NAME, LogDescription, McapLog  # noqa: E402
-
-DEMO = ["run", "scenarios/g2_grow_arm.toml", "--transport", "local", "--quiet"]
-DERIVED = {"derived": "true"}
-
-
-def demo_run(run: str | None, tmp: Path) -> Path:
-    if run:
-        return Path(run)
-    out = tmp / "demo"
-    subprocess.run([sys.executable, "-m", "deploy.cli", *DEMO, "--out", str(out)], cwd=ROOT,
-                   check=True, stdout=subprocess.DEVNULL)
-    return out
 
 
 def _rows(path: Path) -> list[tuple[str, int, bytes]]:
@@ -67,7 +55,7 @@ def main() -> None:
     p.add_argument("--repeat", type=int, default=3)
     args = p.parse_args()
     with tempfile.TemporaryDirectory(prefix="polybot-recorder-bench-") as tmp:
-        run = demo_run(args.run, Path(tmp))
+        run = demo_run(args.run, Path(tmp), transport="local")
         best, count = float("inf"), 0
         for i in range(args.repeat):
             cpu, count = replay(run / "log.mcap", Path(tmp) / f"replay{i}.mcap")

@@ -33,15 +33,16 @@ from bus.log.reader import LogReader  # noqa: E402
 from bus.zenoh_config import ZenohSettings, build_config, free_port, loopback_endpoint  # noqa: E402
 
 GOAL_FACTOR = 10.0
-DEMO = ["run", "scenarios/g2_grow_arm.toml", "--transport", "zenoh", "--quiet"]
+DEMO = ["run", "scenarios/g2_grow_arm.toml", "--quiet"]
 
 
-def demo_run(run: str | None, tmp: Path) -> Path:
+def demo_run(run: str | None, tmp: Path, transport: str = "zenoh") -> Path:
+    """``run`` if given, else a fresh demo run over ``transport`` in ``tmp``."""
     if run:
         return Path(run)
     out = tmp / "demo"
-    subprocess.run([sys.executable, "-m", "deploy.cli", *DEMO, "--out", str(out)], cwd=ROOT,
-                   check=True, stdout=subprocess.DEVNULL)
+    subprocess.run([sys.executable, "-m", "deploy.cli", *DEMO, "--transport", transport,
+                    "--out", str(out)], cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
     return out
 
 
