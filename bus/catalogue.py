@@ -591,13 +591,15 @@ def check_part(topic: Topic, part: Message) -> str | None:
     return problem if problem is not None else all_finite(part)
 
 
-def check_parts(topic: Topic, msg: Message) -> str | None:
-    """Every part of a decoded frame checked (for a reader of the whole frame: the recorder)."""
+def decode_whole(topic: Topic, payload: bytes) -> Message:
+    """:func:`decode`, and every part of a frame checked too (for a reader of whole frames:
+    the recorder); raise :class:`MalformedMessage` with the first part's problem."""
+    msg = decode(topic, payload)
     for part in getattr(msg, topic.parts) if topic.parts else ():
         problem = check_part(topic, part)
         if problem:
-            return problem
-    return None
+            raise MalformedMessage(topic.name, problem)
+    return msg
 
 
 def file_descriptor_set() -> bytes:

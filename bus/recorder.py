@@ -27,8 +27,8 @@ from pathlib import Path
 
 from google.protobuf.message import Message
 
-from bus.catalogue import (SCHEMA_VERSION, SENSES, SIM_STATUS, TRUTH, Topic, check_parts,
-                           decode, file_descriptor_set, liveliness_key, topic_of_key)
+from bus.catalogue import (SCHEMA_VERSION, SENSES, SIM_STATUS, TRUTH, Topic, decode,
+                           decode_whole, file_descriptor_set, liveliness_key, topic_of_key)
 from bus.errors import LogError, MalformedMessage, PolybotError
 from bus.log.reader import ChannelInfo, LogInfo, LogReader, open_polybot_log
 from bus.log.scene import SceneDeriver, protobuf_schema
@@ -168,10 +168,7 @@ class McapLog:
         else:
             topic = route.topic
         try:
-            msg = decode(topic, payload)
-            problem = check_parts(topic, msg)
-            if problem:
-                raise MalformedMessage(topic.name, problem)
+            msg = decode_whole(topic, payload)
         except MalformedMessage as err:
             with self._lock:
                 self.malformed[(err.topic, err.reason.split(" ", 1)[0])] += 1

@@ -23,8 +23,8 @@ from bus.catalogue import (
     Plane,
     Topic,
     check_part,
-    check_parts,
     decode,
+    decode_whole,
     file_descriptor_set,
     module_of_key,
     topic_of_key,
@@ -432,7 +432,8 @@ def test_a_frames_parts_are_checked_by_the_receiver_that_takes_one():
     good, bad = msg.senses
     assert check_part(SENSES, good) is None
     assert check_part(SENSES, bad) == "non-finite clock of module 2 (0.0, nan)"
-    assert check_parts(SENSES, msg) == "non-finite clock of module 2 (0.0, nan)"
+    with pytest.raises(MalformedMessage, match=r"non-finite clock of module 2 \(0\.0, nan\)"):
+        decode_whole(SENSES, frame.SerializeToString())
     bad.clock_rate = 1.0
     bad.latches.add(face=0, temperature_c=float("inf"))
     assert check_part(SENSES, bad).startswith("non-finite")

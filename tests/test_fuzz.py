@@ -29,8 +29,8 @@ from bus.can.identifier import FrameId
 from bus.can.settings import CanSettings
 from bus.catalogue import (ELECTION, IR_SAMPLES, JOINT_COMMAND, LATCH_COMMAND, MAX_BYTES,
                            MAX_OTHER_BYTES, MISSION, PHASE, SCHEMA_VERSION, SLOT_ASSIGN,
-                           SLOT_SYNC, TOPICS, TOPOLOGY, Topic, all_finite, check_parts, decode,
-                           defined_enums)
+                           SLOT_SYNC, TOPICS, TOPOLOGY, Topic, all_finite, decode,
+                           decode_whole, defined_enums)
 from bus.errors import MalformedMessage
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
@@ -129,10 +129,7 @@ def _decoded_or_dropped(topic: Topic, payload: bytes) -> Message | None:
     """decode's only two outcomes: a message that passes every check, or MalformedMessage
     (a frame's parts are checked by the receiver that takes one: all of them here)."""
     try:
-        msg = decode(topic, payload)
-        problem = check_parts(topic, msg)
-        if problem:
-            raise MalformedMessage(topic.name, problem)
+        msg = decode_whole(topic, payload)
     except MalformedMessage as err:
         assert err.topic == topic.name and err.reason
         return None
