@@ -1,8 +1,9 @@
 """The hardware interface implemented over the hardware plane.
 
 Each control tick this module's part of the physics server's
-:data:`~bus.catalogue.SENSES` frame fills the wires (encoder counts, the sim clock that drives the local
-oscillator); :meth:`EmulatedSegment.flush` sends the motor drive back.
+:data:`~bus.catalogue.SENSES` frame fills the wires (encoder counts, the sim
+clock that drives the local oscillator); :meth:`EmulatedSegment.flush` sends
+the motor drive back.
 """
 
 from __future__ import annotations

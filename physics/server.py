@@ -1,12 +1,13 @@
 """The physics server: steps MuJoCo and plays the real world for the modules.
 
 Each control tick it sends every live module its wires in one frame
-(:data:`SENSES`: each module's encoder and the sim clock), collects their motor drives (:data:`DRIVE`),
-applies them in module-id order and steps MuJoCo ``ticks_per_control``
-times. In ``lockstep`` mode it waits for every live module's drive before it
-advances; in ``realtime`` mode it keeps to the wall clock and uses whatever
-drive arrived last. A module whose liveliness token goes is dropped from the
-barrier and its motor holds the last setpoint (a brake).
+(:data:`SENSES`: each module's encoder and the sim clock), collects their
+motor drives (:data:`DRIVE`), applies them in module-id order and steps
+MuJoCo ``ticks_per_control`` times. In ``lockstep`` mode it waits for every
+live module's drive before it advances; in ``realtime`` mode it keeps to the
+wall clock and uses whatever drive arrived last. A module whose liveliness
+token goes is dropped from the barrier and its motor holds the last setpoint
+(a brake).
 """
 
 from __future__ import annotations

@@ -67,7 +67,8 @@ class RobotModel:
         """
         mover, target = self.chains[self.moving], self.chains[self.target]
         # By the bits (0.0 and -0.0 give different signs of zero downstream).
-        key = np.array(self.theta(mover, angles) + self.theta(target, angles), dtype=float).tobytes()
+        key = np.array(self.theta(mover, angles) + self.theta(target, angles),
+                       dtype=float).tobytes()
         if self._poses is not None and self._poses[0] == key:
             return self._poses[1]
         if self.target_face[1] == 0:    # a chain's first plate A: its base, facing back
