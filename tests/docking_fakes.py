@@ -87,6 +87,7 @@ class FakeBus:
         self.port = RobotBusPort(self.node, lockstep=True)
         self.frames: list[tuple[Topic, Message]] = []
         self.debug: list[pb.CoordinatorDebug] = []
+        self.debug_stamps_ns: list[int] = []     # when each debug message came (fake clock)
         self._modules: dict[int, Node] = {}
         self._open().subscribe(f"polybot/{robot}/bus/**", self._record)
 
@@ -103,6 +104,7 @@ class FakeBus:
     def record_debug(self, msg: pb.CoordinatorDebug) -> None:
         """The debug channel's sink (beside the bus in real runs)."""
         self.debug.append(msg)
+        self.debug_stamps_ns.append(self.clock.now_ns)
 
     def inject(self, topic: Topic, msg: Message, src: int, **ids: int) -> None:
         """Send ``msg`` as module ``src`` would, stamped now: the port takes it next tick."""

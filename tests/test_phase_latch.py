@@ -12,7 +12,7 @@ from bus.proto import polybot_pb2 as pb
 from coordinator.docking.latch import Latch
 from coordinator.docking.phase import Done, Failed
 from coordinator.docking.short_range import ShortRange
-from physics.parts.geometry import invert, transform
+from physics.parts.geometry import invert, matrix_from_quat, transform
 from tests.docking_fakes import Rig, at_medium_end, pressed, rigs, run_phase  # noqa: F401 (rigs: a fixture)
 
 LATCHED = Done(pb.METHOD_LATCHING, "latched, confirmed by the latch sensors and the IR")
@@ -57,19 +57,61 @@ def test_g2_closes_its_latches_waits_relaxes_and_joins_the_topology(rigs) -> Non
     assert rig.ctx.topology.neighbour((6, 1)).peer == (7, 1)
 
 
+def moves_since(rig: Rig, start_ns: int) -> list[tuple[int, np.ndarray]]:
+    """(stamp, face goal) of every IK move the coordinator asked for since ``start_ns``."""
+    out = []
+    for d, stamp_ns in zip(rig.bus.debug, rig.bus.debug_stamps_ns):
+        if d.event == pb.DEBUG_MOVE and stamp_ns >= start_ns:
+            g = d.ik_goal
+            pose = np.eye(4)
+            pose[:3, :3] = matrix_from_quat((g.qw, g.qx, g.qy, g.qz))
+            pose[:3, 3] = (g.px, g.py, g.pz)
+            out.append((stamp_ns, pose))
+    return out
+
+
 def test_g2_wiggles_only_after_its_latches_were_let_close(rigs) -> None:
     rig = pressed_in(rigs, "g2_grow_arm", seated=wiggled_home)
-    start, goals = rig.clock.now_ns, len(rig.bus.ik_goals())
+    start = rig.clock.now_ns
+    from_pose = rig.ctx.poses()[0]
     result = run_phase(rig, Latch())
 
     assert result == LATCHED
     close_at = since(rig, start, LATCH_COMMAND)[0].header.stamp_ns
-    first_wiggle = invert(rig.ctx.pressed_at) @ rig.bus.ik_goals()[goals]
-    np.testing.assert_allclose(first_wiggle, transform((0.0, rig.ctx.profile.wiggle_m, 0.0)),
-                               atol=1e-9)
-    # It gave the spring latch_wait_s first: nothing moved before the wiggle.
-    first_move = since(rig, start, JOINT_COMMAND)[0].header.stamp_ns
-    assert first_move - close_at >= rig.ctx.profile.latch_wait_s * 1e9
+    moves = moves_since(rig, start)
+    w = transform((0.0, rig.ctx.profile.wiggle_m, 0.0))
+    first = next(i for i, (_, g) in enumerate(moves)
+                 if np.allclose(invert(rig.ctx.pressed_at) @ g, w, atol=1e-9))
+    # Before it, only the press straight on from where the plate settled (no sideways move).
+    for _, goal in moves[:first]:
+        np.testing.assert_allclose((invert(from_pose) @ goal)[1:3, 3], 0.0, atol=1e-6)
+    # It gave the spring latch_wait_s first.
+    assert moves[first][0] - close_at >= rig.ctx.profile.latch_wait_s * 1e9
+
+
+def test_g2_gives_way_and_presses_on_while_the_latch_closes(rigs) -> None:
+    """Pins held off the seat by the press (tuning trial 31): home after giving way and
+    pressing on, before any wiggle, with no second SMA cycle."""
+    depth = {"home_m": -math.inf}
+    rig = pressed_in(rigs, "g2_grow_arm",
+                     seated=lambda offset: offset[0] <= depth["home_m"])
+    depth["home_m"] = float(rig.modules.offset()[0]) - 0.002    # deeper than this press went
+    start = rig.clock.now_ns
+    from_pose = rig.ctx.poses()[0]
+    result = run_phase(rig, Latch())
+
+    assert result == LATCHED
+    actions = [c.action for c in since(rig, start, LATCH_COMMAND)]
+    assert actions == [pb.LATCH_ACTION_CLOSE] * 2                 # never opened again
+    close_at = since(rig, start, LATCH_COMMAND)[0].header.stamp_ns
+    moves = moves_since(rig, start)
+    assert moves
+    p = rig.ctx.profile
+    assert moves[0][0] - close_at >= p.seat_relax_s * 1e9 - 1     # gave way first
+    for _, goal in moves:                                           # straight on, no wiggle
+        rel = invert(from_pose) @ goal
+        assert rel[0, 3] > 0.0
+        np.testing.assert_allclose(rel[1:3, 3], 0.0, atol=1e-6)
 
 
 def test_g2_opens_presses_again_and_fails_not_latched(rigs) -> None:

@@ -1,6 +1,8 @@
 """Latch (paper III-C, III-D, IV-C): the latches closed and confirmed, then the press relaxed.
 
-An SMA (G2) latch is let close over the pins (the spring), then the face
+An SMA (G2) latch is let close over the pins (the spring); while it closes,
+the face gives way to the pins' bores and presses on straight from where it
+settled (beyond the paper: see :func:`reseat`); then, if not latched, the face
 wiggles (the paper's order, III-D: "after the latches are allowed to close,
 it is beneficial to add orthogonal perturbations"), and if the latches still
 hold nothing they open and the face presses again. Confirmed from the latch
@@ -14,7 +16,8 @@ from __future__ import annotations
 
 from bus.proto import polybot_pb2 as pb
 from coordinator.docking.context import DockContext
-from coordinator.docking.motion import give_way, move_face, press, wait_latches, wiggle
+from coordinator.docking.motion import (Motion, give_way, move_face, press, wait_latches,
+                                        wiggle)
 from coordinator.docking.phase import Done, Phase, PhaseFailed, Script
 
 
@@ -32,6 +35,21 @@ def confirmed(ctx: DockContext) -> bool:
             and (peer is None or peer[0] == ctx.target))
 
 
+def reseat(ctx: DockContext) -> Motion:
+    """While the spring closes the latch: give way to the pins' bores, which pull the plate
+    toward its seat, then press on straight from where it settled (unless latched by then).
+
+    Beyond the paper: a press past contact can hold the plate off its seat (dragged 1.7 mm
+    sideways in the chamfers, tuning trial 31 of g2_grow_arm; stopped 0.55 mm short and
+    turned 1.3 degrees, trial 35), where the legs of the closing latch only rest on the pins
+    and the wiggles about that pressed pose did not bring it home: trial 31 paid a full SMA
+    cycle (73.6 s of the 90 s budget), trial 35 the wiggles. Both now latch on closing.
+    """
+    yield from give_way(ctx, ctx.profile.seat_relax_s, until=ctx.latched)
+    if not ctx.latched():
+        yield from press(ctx, ctx.poses()[0], 0.0, wiggling=False)
+
+
 class Latch(Phase):
     phase = pb.LATCH
 
@@ -47,6 +65,7 @@ class Latch(Phase):
                     ctx.latch(face, pb.LATCH_ACTION_CLOSE)
                 start = ctx.now
                 ctx.wait_for(pb.REASON_NOT_LATCHED, attempt, p.short_tries)
+                yield from reseat(ctx)
                 while ctx.now - start < p.latch_wait_s and not ctx.latched():
                     yield
                 # Paper III-D: "after the latches are allowed to close, it is beneficial

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Generator
+from collections.abc import Callable, Generator
 from typing import Any
 
 import numpy as np
@@ -128,8 +128,10 @@ def wait_latches(ctx: DockContext, state: int, faces: list[Face], timeout: float
     return True
 
 
-def give_way(ctx: DockContext, seconds: float) -> Motion:
-    """Hold the moving chain where its joints are, again and again, for ``seconds``.
+def give_way(ctx: DockContext, seconds: float,
+             until: Callable[[], bool] | None = None) -> Motion:
+    """Hold the moving chain where its joints are, again and again, for ``seconds``
+    (or until ``until()`` is true).
 
     A position loop holds its setpoint against any push; re-holding where the
     joints now are lets them yield to what pushes the plate (a latch, the pins'
@@ -138,7 +140,7 @@ def give_way(ctx: DockContext, seconds: float) -> Motion:
     p = ctx.profile
     modules = ctx.model.mover.module_ids
     start = next_hold = ctx.now
-    while ctx.now - start < seconds:
+    while ctx.now - start < seconds and not (until and until()):
         if ctx.now >= next_hold:
             ctx.hold(modules)
             next_hold += p.relax_every_s

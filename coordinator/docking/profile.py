@@ -133,7 +133,8 @@ class DockingProfile:
     short_tries: int = 3
     seat_relax_s: float = 2.0
     """Short range, pressed in but not latched: give way this long to the pins' bores, which
-    pull the plate toward its seat (assumed, not tuned)."""
+    pull the plate toward its seat (assumed, not tuned). G2 does the same in the latch phase
+    while the spring closes (``latch.reseat``; tuning trials 31 and 35 of g2_grow_arm)."""
     relax_s: float = 1.0
     """After latching: hold where the joints are for this long ..."""
     relax_every_s: float = 0.1
