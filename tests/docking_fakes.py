@@ -151,6 +151,8 @@ class FakeModules:
     ``seated(offset)`` says, from the plates' true optics offset (target frame), when
     the pins are home once the face rests there (a closed or passive latch then
     latches); ``sees(offset)`` when the IR gets through; ``ir`` whether sets come at all.
+    ``rests``: a closing G2 latch whose legs meet pins pressed into the holes but not home
+    rests on them (reports closing) until they seat, as the real latch does.
     """
 
     bus: FakeBus
@@ -163,6 +165,7 @@ class FakeModules:
     seated: Callable[[np.ndarray], bool] = lambda offset: pressed(offset)
     sees: Callable[[np.ndarray], bool] = lambda offset: True
     ir: bool = True
+    rests: bool = False
 
     def __post_init__(self) -> None:
         task = self.world.task
@@ -245,7 +248,9 @@ class FakeModules:
         for face, (due, state) in list(self._latch_due.items()):
             if now >= due:
                 del self._latch_due[face]
-                self._report(face, state)
+                if not (state == pb.LATCH_CLOSED_EMPTY and self.rests
+                        and self.offset()[0] <= 0.0 and not self.seated(self.offset())):
+                    self._report(face, state)
         # A closed (or passive) latch holds the pins once they rest home.
         closed = {pb.LATCH_CLOSED_EMPTY, pb.LATCH_CLOSING} if not self.passive else {
             pb.LATCH_CLOSED_EMPTY}

@@ -114,6 +114,20 @@ def test_g2_gives_way_and_presses_on_while_the_latch_closes(rigs) -> None:
         np.testing.assert_allclose(rel[1:3, 3], 0.0, atol=1e-6)
 
 
+def test_g2_seats_the_pins_again_while_the_legs_rest_on_them(rigs) -> None:
+    """Legs resting on pins in the holes (tuning trial 31): no SMA cycle, only the press."""
+    depth = {"home_m": -math.inf}
+    rig = pressed_in(rigs, "g2_grow_arm", rests=True, profile={"latch_wait_s": 1.0},
+                     seated=lambda offset: offset[0] <= depth["home_m"])
+    # Home only after two more presses (the fake's plates pass through: 16 mm a press).
+    depth["home_m"] = float(rig.modules.offset()[0]) - 0.020
+    start = rig.clock.now_ns
+    result = run_phase(rig, Latch())
+
+    assert result == LATCHED
+    assert [c.action for c in since(rig, start, LATCH_COMMAND)] == [pb.LATCH_ACTION_CLOSE] * 2
+
+
 def test_g2_opens_presses_again_and_fails_not_latched(rigs) -> None:
     rig = pressed_in(rigs, "g2_grow_arm", seated=lambda offset: False,
                      profile={"short_tries": 2, "latch_wait_s": 1.0})

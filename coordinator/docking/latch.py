@@ -4,8 +4,9 @@ An SMA (G2) latch is let close over the pins (the spring); while it closes,
 the face gives way to the pins' bores and presses on straight from where it
 settled (beyond the paper: see :func:`reseat`); then, if not latched, the face
 wiggles (the paper's order, III-D: "after the latches are allowed to close,
-it is beneficial to add orthogonal perturbations"), and if the latches still
-hold nothing they open and the face presses again. Confirmed from the latch
+it is beneficial to add orthogonal perturbations"). If the latches still hold
+nothing, legs resting on the pins only need the pins seated again; latches
+closed over nothing open and the face presses again. Confirmed from the latch
 reports and the IR: plates blind at contact (G2) read nothing, plates that
 see each other docked (G3) read at full strength and say who they are. Then
 the joints are held where they are, again and again for a moment, so they
@@ -50,6 +51,50 @@ def reseat(ctx: DockContext) -> Motion:
         yield from press(ctx, ctx.poses()[0], 0.0, wiggling=False)
 
 
+def resting(ctx: DockContext) -> bool:
+    """Every latch still closing once the spring had its time: its legs rest on pins that are
+    in the holes but not home, and snap in as soon as the pins seat (no SMA cycle needed)."""
+    return all(ctx.latches.get(f) == pb.LATCH_CLOSING for f in ctx.faces)
+
+
+def close_sma(ctx: DockContext) -> Motion:
+    """G2: let the latches close, seat the pins (:func:`reseat`, then the wiggles), and if
+    they hold nothing try again, ``short_tries`` times in all.
+
+    Legs resting on the pins (:func:`resting`) only need the pins home: seat them again.
+    Beyond the paper: tuning trial 31 of g2_grow_arm rested 17 s, then opened, pressed and
+    closed again, a full SMA cycle (~17 s more). Latches closed empty open, and the face
+    presses again from where medium range left it.
+    """
+    p = ctx.profile
+    faces = ctx.faces
+    for attempt in range(p.short_tries):
+        ctx.wait_for(pb.REASON_NOT_LATCHED, attempt, p.short_tries)
+        on_pins = resting(ctx)
+        if not on_pins:
+            for face in faces:
+                ctx.latch(face, pb.LATCH_ACTION_CLOSE)
+        start = ctx.now
+        yield from reseat(ctx)
+        while not on_pins and ctx.now - start < p.latch_wait_s and not ctx.latched():
+            yield
+        # Paper III-D: "after the latches are allowed to close, it is beneficial
+        # to add orthogonal perturbations ("wiggling") to ensure a proper fit".
+        if not ctx.latched():
+            yield from wiggle(ctx, ctx.pressed_at)
+        if ctx.latched():
+            return
+        if resting(ctx):
+            continue
+        # Closed over nothing: the pins were not in the holes. Open, press again, close.
+        for face in faces:
+            ctx.latch(face, pb.LATCH_ACTION_OPEN)
+        if not (yield from wait_latches(ctx, pb.LATCH_OPEN, faces, p.sma_wait_s)):
+            raise PhaseFailed(*ctx.waiting)
+        yield from move_face(ctx, ctx.press_from[0], required=False)
+        yield from press(ctx, *ctx.press_from, wiggling=False)
+
+
 class Latch(Phase):
     phase = pb.LATCH
 
@@ -58,29 +103,8 @@ class Latch(Phase):
 
     def run(self, ctx: DockContext) -> Script:
         p = ctx.profile
-        faces = ctx.faces
         if not ctx.sheet.latch.passive:
-            for attempt in range(p.short_tries):
-                for face in faces:
-                    ctx.latch(face, pb.LATCH_ACTION_CLOSE)
-                start = ctx.now
-                ctx.wait_for(pb.REASON_NOT_LATCHED, attempt, p.short_tries)
-                yield from reseat(ctx)
-                while ctx.now - start < p.latch_wait_s and not ctx.latched():
-                    yield
-                # Paper III-D: "after the latches are allowed to close, it is beneficial
-                # to add orthogonal perturbations ("wiggling") to ensure a proper fit".
-                if not ctx.latched():
-                    yield from wiggle(ctx, ctx.pressed_at)
-                if ctx.latched():
-                    break
-                # Still not latched: the pins were not home. Open, press again, close.
-                for face in faces:
-                    ctx.latch(face, pb.LATCH_ACTION_OPEN)
-                if not (yield from wait_latches(ctx, pb.LATCH_OPEN, faces, p.sma_wait_s)):
-                    raise PhaseFailed(*ctx.waiting)
-                yield from move_face(ctx, ctx.press_from[0], required=False)
-                yield from press(ctx, *ctx.press_from, wiggling=False)
+            yield from close_sma(ctx)
         start = ctx.now
         ctx.wait_for(pb.REASON_LATCH_UNCONFIRMED, 0.0, 0.0)
         while not confirmed(ctx):
