@@ -42,9 +42,8 @@ def test_moves_to_the_ik_goal_and_is_done_when_the_joints_arrive(rigs) -> None:
     assert {(s.target_module, s.face, s.slot) for s in slots} == {(6, 1, 0), (7, 1, 1)}
     first_move = rig.bus.sent(JOINT_COMMAND)[0].header.stamp_ns
     assert all(s.header.stamp_ns <= first_move for s in slots)
-    # One IK goal, the mated pose at the approach gap; the joints were sent there.
-    (asked,) = rig.bus.ik_goals()
-    np.testing.assert_allclose(asked, goal, atol=1e-6)
+    # The last IK goal is the mated pose at the approach gap; the joints were sent there.
+    np.testing.assert_allclose(rig.bus.ik_goals()[-1], goal, atol=1e-6)
     np.testing.assert_allclose(commanded_face(rig)[:3, 3], goal[:3, 3], atol=2e-4)
     assert rig.modules.offset()[0] == pytest.approx(rig.ctx.profile.approach_gap_m, abs=5e-4)
 
@@ -80,6 +79,39 @@ def lateral_of(rig: Rig, goal: np.ndarray) -> np.ndarray:
     return (invert(t_t) @ goal)[1:3, 3] - (invert(t_t) @ planned_goal(rig))[1:3, 3]
 
 
+def at_the_gap(rig: Rig) -> list[np.ndarray]:
+    """The IK goals at the approach gap (not the way there: the standoff and its via poses)."""
+    gap = planned_goal(rig)
+    _, t_t = rig.ctx.poses()
+    return [g for g in rig.bus.ik_goals()
+            if abs((invert(t_t) @ g)[0, 3] - (invert(t_t) @ gap)[0, 3]) < 1e-4]
+
+
+def test_g2_goes_by_way_of_the_standoff_and_never_closer_than_the_gap(rigs) -> None:
+    rig = rigs("g2_long_range_24")
+    p = rig.ctx.profile
+    goal_gap = rig.ctx.gap
+    closest, ticks = np.inf, 0
+    phase = LongRange()
+    rig.ctx.begin(phase.phase, phase.method(rig.ctx))
+    result = phase.step(rig.ctx, rig.tick())
+    while not isinstance(result, (Done, Failed)) and ticks < 6000:
+        offset = rig.modules.offset()
+        if math.hypot(offset[1], offset[2]) < 0.1:       # in front of the target plate
+            closest = min(closest, float(offset[0]))
+        result = phase.step(rig.ctx, rig.tick())
+        ticks += 1
+
+    assert result == Done(pb.METHOD_INVERSE_KINEMATICS, "each face sees the other")
+    _, t_t = rig.ctx.poses()
+    gaps = [float((invert(t_t) @ g)[0, 3]) for g in rig.bus.ik_goals()]
+    # Via poses on the line from the start, the standoff, then steps in to the goal.
+    assert len(gaps) > 10
+    assert max(gaps[-5:]) == pytest.approx(goal_gap + p.standoff_m, abs=2e-3)
+    assert gaps[-1] == pytest.approx(goal_gap, abs=1e-4)
+    assert closest == pytest.approx(goal_gap, abs=1e-3)
+
+
 def test_the_spiral_searches_ring_by_ring_when_the_ir_sees_nothing(rigs) -> None:
     rig = rigs("g2_grow_arm", sees=lambda offset: False)
     result = run_phase(rig, LongRange())
@@ -90,7 +122,7 @@ def test_the_spiral_searches_ring_by_ring_when_the_ir_sees_nothing(rigs) -> None
     rings = [r * p.spiral_step_m for r in range(1, p.spiral_rings + 1)]
     # Planar: in the plane only, each ring on both sides.
     expected = [(0.0, 0.0)] + [(s * r, 0.0) for r in rings for s in (1, -1)]
-    asked = [lateral_of(rig, g) for g in rig.bus.ik_goals()]
+    asked = [lateral_of(rig, g) for g in at_the_gap(rig)]
     np.testing.assert_allclose(asked, expected, atol=2e-4)
 
 
@@ -103,7 +135,7 @@ def test_the_spiral_finds_a_target_off_its_declared_pose(rigs) -> None:
 
     assert isinstance(result, Done) and result.method == pb.METHOD_SPIRAL_SEARCH
     assert "16, 0 mm" in result.why
-    assert len(rig.bus.ik_goals()) == 4            # the plain goal, +-8 mm, then +16 mm
+    assert len(at_the_gap(rig)) == 4               # the plain goal, +-8 mm, then +16 mm
     assert math.hypot(*rig.modules.offset()[1:3]) < 1e-3
 
 

@@ -120,15 +120,18 @@ class DockContext:
         return any(self.latches.get(f) == pb.LATCH_LATCHED for f in self.faces)
 
     # ----------------------------------------------------------------- output
-    def command(self, targets: dict[int, float], speed: float | None = None) -> None:
+    def command(self, targets: dict[int, float], speed: float | None = None,
+                speeds: dict[int, float] | None = None) -> None:
+        """Joint commands to ``targets`` at ``speed`` (or each module's own in ``speeds``)."""
         limit = self.config.joint_limit_rad
         for module, angle in sorted(targets.items()):
             if module in self.dead:
                 continue
+            own = speeds.get(module) if speeds else None
             self.port.send(JOINT_COMMAND, pb.JointCommand(
                 target_module=module, epoch=self.epoch,
                 angle_rad=max(-limit, min(limit, float(angle))),
-                max_speed_rad_s=speed or self.speed), module=module)
+                max_speed_rad_s=own or speed or self.speed), module=module)
 
     def hold(self, modules: Iterable[int]) -> None:
         """Stop moving: every joint to where it is now."""

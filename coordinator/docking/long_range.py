@@ -19,16 +19,56 @@ from coordinator.docking.context import DockContext
 from coordinator.docking.motion import Motion, move, move_face
 from coordinator.docking.phase import Done, Phase, PhaseFailed, Script
 from coordinator.kinematics import feasibility
-from physics.parts.geometry import transform
+from physics.parts.geometry import rotation_vector, transform
 from physics.parts.mating import mated_pose, nearest_orientation
 
 
-def plan(ctx: DockContext, lateral: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
-    """The goal: mated on the target face in the nearest orientation, the approach gap apart,
-    moved ``lateral`` (y, z in the target face's frame); sets ``ctx.orientation``."""
+def plan(ctx: DockContext, lateral: tuple[float, float] = (0.0, 0.0),
+         further: float = 0.0) -> np.ndarray:
+    """The goal: mated on the target face in the nearest orientation, the approach gap (and
+    ``further``) apart, moved ``lateral`` (y, z in the target face's frame); sets
+    ``ctx.orientation``."""
     t_m, t_t = ctx.poses()
     ctx.orientation = nearest_orientation(t_m, t_t)
-    return mated_pose(t_t @ transform((0.0, lateral[0], lateral[1])), ctx.orientation, ctx.gap)
+    return mated_pose(t_t @ transform((0.0, lateral[0], lateral[1])), ctx.orientation,
+                      ctx.gap + further)
+
+
+def between(a: np.ndarray, b: np.ndarray, fraction: float) -> np.ndarray:
+    """The pose ``fraction`` of the way from ``a`` to ``b``: along the straight line, turning
+    about one axis."""
+    v = rotation_vector(a[:3, :3].T @ b[:3, :3]) * fraction
+    angle = float(np.linalg.norm(v))
+    k = np.zeros((3, 3)) if angle < 1e-12 else np.cross(np.eye(3), v / angle)
+    turn = np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * (k @ k)
+    out = np.eye(4)
+    out[:3, :3] = a[:3, :3] @ turn
+    out[:3, 3] = a[:3, 3] + fraction * (b[:3, 3] - a[:3, 3])
+    return out
+
+
+def approach(ctx: DockContext, patience_s: float = 2.0) -> Motion:
+    """To the goal by way of its standoff: there along the straight line from where the tip
+    is (via poses), then in straight steps along the target's normal. True when the last step
+    arrived. Beyond the paper (III-A moves straight to the goal): a long chain's tip sweeps
+    a wide path in one long joint-space move, and it ran through the target plate."""
+    p = ctx.profile
+    if p.standoff_m <= 0.0:
+        return (yield from move_face(ctx, plan(ctx), patience_s=patience_s,
+                                     required=False, same_branch=False))
+    start, standoff = ctx.poses()[0], plan(ctx, (0.0, 0.0), p.standoff_m)
+    vias = max(1, math.ceil(float(np.linalg.norm(standoff[:3, 3] - start[:3, 3])) / p.via_step_m))
+    for i in range(1, vias + 1):
+        yield from move_face(ctx, between(start, standoff, i / vias), patience_s=patience_s,
+                             tolerance=p.via_tolerance_rad if i < vias else None,
+                             required=False, synchronised=True, aim_past_lag=False)
+    steps = max(1, math.ceil(p.standoff_m / p.approach_step_m))
+    reached = False
+    for i in range(steps - 1, -1, -1):
+        reached = yield from move_face(ctx, plan(ctx, (0.0, 0.0), p.standoff_m * i / steps),
+                                       patience_s=patience_s, required=False,
+                                       synchronised=True)
+    return reached
 
 
 def check_reach(ctx: DockContext, goal: np.ndarray) -> feasibility.Verdict:
@@ -87,8 +127,7 @@ class LongRange(Phase):
         if verdict.alternative is not None:    # the branch clear of the robot, then the goal
             yield from move(ctx, dict(zip(ctx.model.mover.module_ids, verdict.alternative)),
                             patience_s=10.0)
-        if not (yield from move_face(ctx, goal, patience_s=10.0, required=False,
-                                     same_branch=False)):
+        if not (yield from approach(ctx, patience_s=10.0)):
             raise PhaseFailed(*ctx.waiting)
         if (yield from look(ctx)):
             return Done(pb.METHOD_INVERSE_KINEMATICS, "each face sees the other")

@@ -29,14 +29,32 @@ log = logging.getLogger("polybot.coordinator")
 Motion = Generator[None, None, Any]
 
 
+def synchronised_speeds(ctx: DockContext, targets: dict[int, float],
+                        speed: float) -> dict[int, float]:
+    """Each joint's speed so that all of them arrive together (a straight line in joint space).
+
+    At one speed for all, the joints with little to travel arrive first and the tip of a
+    long chain sweeps a wide curve (g2_long_range_24 tuning trials 1, 2, 4, 5 and 12 swept
+    through the target plate on their way).
+    """
+    travel = {m: abs(a - ctx.angles.get(m, a)) for m, a in targets.items()}
+    longest = max(travel.values(), default=0.0)
+    if longest <= 0.0:
+        return {}
+    floor = ctx.profile.synchronised_floor * speed
+    return {m: max(floor, speed * t / longest) for m, t in travel.items()}
+
+
 def move(ctx: DockContext, targets: dict[int, float], speed: float | None = None,
-         tolerance: float | None = None, patience_s: float = 2.0) -> Motion:
+         tolerance: float | None = None, patience_s: float = 2.0,
+         synchronised: bool = False) -> Motion:
     """Command ``targets``; wait until every joint is there or has stopped.
 
     True when every joint came within ``tolerance`` (default the profile's
     ``move_tolerance_rad``), or stopped within ``loaded_tolerance_rad`` of its
     target (a joint under load stops short); False when one stopped further
-    off or the time ran out.
+    off or the time ran out. ``synchronised``: every joint arrives at once
+    (:func:`synchronised_speeds`).
     """
     p = ctx.profile
     tolerance = p.move_tolerance_rad if tolerance is None else tolerance
@@ -44,7 +62,7 @@ def move(ctx: DockContext, targets: dict[int, float], speed: float | None = None
     start = ctx.now
     travel = max((abs(a - ctx.angles.get(m, a)) for m, a in targets.items()), default=0.0)
     deadline = start + travel / speed + patience_s
-    ctx.command(targets, speed)
+    ctx.command(targets, speed, synchronised_speeds(ctx, targets, speed) if synchronised else None)
     still_since, last = ctx.now, dict(ctx.angles)
     while True:
         yield
@@ -82,11 +100,15 @@ def ik(ctx: DockContext, chain: DHChain, goal: np.ndarray, theta: list[float],
 
 def move_face(ctx: DockContext, goal: np.ndarray, speed: float | None = None,
               tolerance: float | None = None, patience_s: float = 2.0,
-              required: bool = True, same_branch: bool = True) -> Motion:
+              required: bool = True, same_branch: bool = True,
+              synchronised: bool = False, aim_past_lag: bool = True) -> Motion:
     """Inverse kinematics of the moving chain to put its tip face at ``goal``, then move.
 
     ``required``: no IK solution fails the phase (otherwise the closest pose found is used).
     ``same_branch``: stay on the joints' current IK branch (every move but long range's).
+    ``synchronised``: the joints arrive together (:func:`move`). ``aim_past_lag``: aim past
+    by what each joint falls short now; off for a move begun while the joints still move,
+    whose shortfall is travel left, not sag.
     """
     p = ctx.profile
     tolerance = p.move_tolerance_rad if tolerance is None else tolerance
@@ -105,10 +127,10 @@ def move_face(ctx: DockContext, goal: np.ndarray, speed: float | None = None,
     # Aim past the target by what each joint stops short of its command
     # now (nothing when unloaded); where it ends the load may differ, so
     # re-aim by what is still missing.
-    pad = {m: clip(ctx.lag.get(m, 0.0)) for m in targets}
+    pad = {m: clip(ctx.lag.get(m, 0.0)) if aim_past_lag else 0.0 for m in targets}
     for _ in range(p.sag_passes):
         reached = yield from move(ctx, {m: t + pad[m] for m, t in targets.items()}, speed,
-                                  tolerance, patience_s)
+                                  tolerance, patience_s, synchronised)
         short = {m: t - ctx.angles[m] for m, t in targets.items() if m not in ctx.dead}
         if all(abs(e) <= tolerance for e in short.values()):
             break

@@ -42,6 +42,11 @@ class DockingProfile:
     26)."""
     wiggle_m: float
     """Lateral wiggle about the pressed pose (paper III-C, III-D)."""
+    standoff_m: float
+    """Long range goes first to its goal backed off this much further along the target's
+    normal, then closes in straight. G2 80 mm: g2_long_range_24 tuning trials 1, 2, 4, 5 and
+    12, where one long move from afar swept the tip through the target plate. G3 0 (one move,
+    as in the paper): not tried on its scenarios."""
 
     # -- the IR link
     slot_us: int = 8000
@@ -67,6 +72,17 @@ class DockingProfile:
     spiral_step_m: float = 0.008
     """Spiral search: lateral spacing of the goals' rings (the G3 band sees about +-20 mm)."""
     spiral_rings: int = 4
+    via_step_m: float = 0.050
+    """... by way of poses on the straight line from where the tip is, this far apart: one
+    joint-space move of a long chain swept the tip through the target plate even with its
+    joints arriving together (g2_long_range_24 tuning trials 6 and 13) ..."""
+    via_tolerance_rad: float = math.radians(1.0)
+    """... each passed once every joint is within this of it ..."""
+    approach_step_m: float = 0.020
+    """... in steps of this: short moves keep the tip near the line between the plates."""
+    synchronised_floor: float = 0.02
+    """A synchronised move's slowest joint, as a fraction of the move's speed (0 would mean
+    the firmware's default speed)."""
     long_range_ik_m: float = 0.001
     """Long range's goal counts as reached when IK ends this close (and ``long_range_ik_rad``):
     a chain with fewer joints than the goal constrains reaches a goal a sensor bias has moved
@@ -146,10 +162,10 @@ class DockingProfile:
 PROFILES: dict[str, DockingProfile] = {
     "G2": DockingProfile(approach_gap_m=0.035, medium_end_gap_m=G2_MIN_GAP + 0.001,
                          yaw_prior_counts_per_deg=200.0, press_m=0.004, press_search_m=0.012,
-                         wiggle_m=0.0012),
+                         wiggle_m=0.0012, standoff_m=0.080),
     "G3": DockingProfile(approach_gap_m=0.030, medium_end_gap_m=0.0,
                          yaw_prior_counts_per_deg=10.0, press_m=0.006, press_search_m=0.0,
-                         wiggle_m=0.0008),
+                         wiggle_m=0.0008, standoff_m=0.0),
 }
 
 
