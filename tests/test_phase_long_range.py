@@ -32,20 +32,34 @@ def commanded_face(rig: Rig) -> np.ndarray:
 
 
 def test_moves_to_the_ik_goal_and_is_done_when_the_joints_arrive(rigs) -> None:
-    rig = rigs("g2_grow_arm")
+    rig = rigs("g3_dock_7_1")                       # G3: one move, no standoff
     goal = planned_goal(rig)
     result = run_phase(rig, LongRange())
 
     assert result == Done(pb.METHOD_INVERSE_KINEMATICS, "each face sees the other")
     # The faces got their emitter slots before anything moved.
     slots = rig.bus.sent(SLOT_ASSIGN)
-    assert {(s.target_module, s.face, s.slot) for s in slots} == {(6, 1, 0), (7, 1, 1)}
+    assert {(s.target_module, s.face, s.slot) for s in slots} == {
+        (rig.ctx.moving, 1, 0), (rig.ctx.target, rig.ctx.target_face[1], 1)}
     first_move = rig.bus.sent(JOINT_COMMAND)[0].header.stamp_ns
     assert all(s.header.stamp_ns <= first_move for s in slots)
-    # The last IK goal is the mated pose at the approach gap; the joints were sent there.
-    np.testing.assert_allclose(rig.bus.ik_goals()[-1], goal, atol=1e-6)
+    # One IK goal, the mated pose at the approach gap; the joints were sent there.
+    (asked,) = rig.bus.ik_goals()
+    np.testing.assert_allclose(asked, goal, atol=1e-6)
     np.testing.assert_allclose(commanded_face(rig)[:3, 3], goal[:3, 3], atol=2e-4)
     assert rig.modules.offset()[0] == pytest.approx(rig.ctx.profile.approach_gap_m, abs=5e-4)
+
+
+@pytest.mark.parametrize("off_m", [0.030, -0.030])
+def test_g2_closes_in_by_the_ir_where_the_model_is_wrong_along_the_normal(rigs, off_m) -> None:
+    normal = rigs("g2_grow_arm").ctx.poses()[1][:3, 0]
+    rig = rigs("g2_grow_arm", world=shifted("single", off_m * normal))
+    result = run_phase(rig, LongRange())
+
+    assert isinstance(result, Done) and "far pairs' share crossed" in result.why
+    # The truth ends at the approach gap; the model believes it 30 mm off.
+    assert rig.modules.offset()[0] == pytest.approx(rig.ctx.gap, abs=3e-3)
+    assert abs(rig.ctx.model_offset()[0] - rig.ctx.gap) == pytest.approx(0.030, abs=3e-3)
 
 
 def test_a_joint_that_stops_short_fails_the_phase_with_its_figure(rigs) -> None:
@@ -102,14 +116,14 @@ def test_g2_goes_by_way_of_the_standoff_and_never_closer_than_the_gap(rigs) -> N
         result = phase.step(rig.ctx, rig.tick())
         ticks += 1
 
-    assert result == Done(pb.METHOD_INVERSE_KINEMATICS, "each face sees the other")
+    assert isinstance(result, Done) and "far pairs' share crossed" in result.why
     _, t_t = rig.ctx.poses()
     gaps = [float((invert(t_t) @ g)[0, 3]) for g in rig.bus.ik_goals()]
-    # Via poses on the line from the start, the standoff, then steps in to the goal.
+    # Via poses on the line from the start to the standoff, then in by the IR.
     assert len(gaps) > 10
-    assert max(gaps[-5:]) == pytest.approx(goal_gap + p.standoff_m, abs=2e-3)
-    assert gaps[-1] == pytest.approx(goal_gap, abs=1e-4)
-    assert closest == pytest.approx(goal_gap, abs=1e-3)
+    assert max(gaps[-8:]) == pytest.approx(goal_gap + p.standoff_m, abs=2e-3)
+    assert closest == pytest.approx(goal_gap, abs=3e-3)
+    assert rig.modules.offset()[0] == pytest.approx(goal_gap, abs=3e-3)
 
 
 def test_the_spiral_searches_ring_by_ring_when_the_ir_sees_nothing(rigs) -> None:
@@ -120,8 +134,8 @@ def test_the_spiral_searches_ring_by_ring_when_the_ir_sees_nothing(rigs) -> None
     assert (result.value, result.limit) == (0.0, rig.ctx.profile.ir_seen_counts)
     p = rig.ctx.profile
     rings = [r * p.spiral_step_m for r in range(1, p.spiral_rings + 1)]
-    # Planar: in the plane only, each ring on both sides.
-    expected = [(0.0, 0.0)] + [(s * r, 0.0) for r in rings for s in (1, -1)]
+    # Planar: in the plane only, each ring on both sides (G2 looked first from its standoff).
+    expected = [(s * r, 0.0) for r in rings for s in (1, -1)]
     asked = [lateral_of(rig, g) for g in at_the_gap(rig)]
     np.testing.assert_allclose(asked, expected, atol=2e-4)
 
@@ -135,7 +149,7 @@ def test_the_spiral_finds_a_target_off_its_declared_pose(rigs) -> None:
 
     assert isinstance(result, Done) and result.method == pb.METHOD_SPIRAL_SEARCH
     assert "16, 0 mm" in result.why
-    assert len(at_the_gap(rig)) == 4               # the plain goal, +-8 mm, then +16 mm
+    assert len(at_the_gap(rig)) == 3               # +-8 mm, then +16 mm (after the standoff)
     assert math.hypot(*rig.modules.offset()[1:3]) < 1e-3
 
 

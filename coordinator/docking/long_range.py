@@ -16,6 +16,7 @@ import numpy as np
 
 from bus.proto import polybot_pb2 as pb
 from coordinator.docking.context import DockContext
+from coordinator.docking.guarded import guarded_close
 from coordinator.docking.motion import Motion, move, move_face
 from coordinator.docking.phase import Done, Phase, PhaseFailed, Script
 from coordinator.kinematics import feasibility
@@ -48,26 +49,23 @@ def between(a: np.ndarray, b: np.ndarray, fraction: float) -> np.ndarray:
 
 
 def approach(ctx: DockContext, patience_s: float = 2.0) -> Motion:
-    """To the goal by way of its standoff: there along the straight line from where the tip
-    is (via poses), then in straight steps along the target's normal. True when the last step
-    arrived. Beyond the paper (III-A moves straight to the goal): a long chain's tip sweeps
-    a wide path in one long joint-space move, and it ran through the target plate."""
+    """To the goal, or (with a standoff) to the goal backed off by it, along the straight
+    line from where the tip is (via poses); the guarded close goes on from there. True when
+    the last move arrived. Beyond the paper (III-A moves straight to the goal): a long
+    chain's tip sweeps a wide path in one long joint-space move, and it ran through the
+    target plate."""
     p = ctx.profile
     if p.standoff_m <= 0.0:
         return (yield from move_face(ctx, plan(ctx), patience_s=patience_s,
                                      required=False, same_branch=False))
     start, standoff = ctx.poses()[0], plan(ctx, (0.0, 0.0), p.standoff_m)
     vias = max(1, math.ceil(float(np.linalg.norm(standoff[:3, 3] - start[:3, 3])) / p.via_step_m))
-    for i in range(1, vias + 1):
-        yield from move_face(ctx, between(start, standoff, i / vias), patience_s=patience_s,
-                             tolerance=p.via_tolerance_rad if i < vias else None,
-                             required=False, synchronised=True, aim_past_lag=False)
-    steps = max(1, math.ceil(p.standoff_m / p.approach_step_m))
     reached = False
-    for i in range(steps - 1, -1, -1):
-        reached = yield from move_face(ctx, plan(ctx, (0.0, 0.0), p.standoff_m * i / steps),
-                                       patience_s=patience_s, required=False,
-                                       synchronised=True)
+    for i in range(1, vias + 1):
+        reached = yield from move_face(ctx, between(start, standoff, i / vias),
+                                       patience_s=patience_s,
+                                       tolerance=p.via_tolerance_rad if i < vias else None,
+                                       required=False, synchronised=True, aim_past_lag=False)
     return reached
 
 
@@ -130,6 +128,9 @@ class LongRange(Phase):
         if not (yield from approach(ctx, patience_s=10.0)):
             raise PhaseFailed(*ctx.waiting)
         if (yield from look(ctx)):
+            if ctx.profile.standoff_m > 0.0:        # at the standoff: in by the IR
+                why = yield from guarded_close(ctx, lambda gap: plan(ctx, further=gap - ctx.gap))
+                return Done(pb.METHOD_INVERSE_KINEMATICS, why)
             return Done(pb.METHOD_INVERSE_KINEMATICS, "each face sees the other")
         # Spiral search (paper IV-A): goals around the first, ring by ring.
         for point in spiral(ctx):

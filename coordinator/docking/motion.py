@@ -107,8 +107,10 @@ def move_face(ctx: DockContext, goal: np.ndarray, speed: float | None = None,
     ``required``: no IK solution fails the phase (otherwise the closest pose found is used).
     ``same_branch``: stay on the joints' current IK branch (every move but long range's).
     ``synchronised``: the joints arrive together (:func:`move`). ``aim_past_lag``: aim past
-    by what each joint falls short now; off for a move begun while the joints still move,
-    whose shortfall is travel left, not sag.
+    by what each joint falls short (and re-aim); off for a move begun while the joints still
+    move, whose shortfall is travel left, not sag, and for a long planar chain, where the
+    base joints fall short by what the swinging arm pulls, and aiming past it makes the tip
+    swing wider (g2_long_range_24 tuning trials 0 and 13).
     """
     p = ctx.profile
     tolerance = p.move_tolerance_rad if tolerance is None else tolerance
@@ -128,7 +130,7 @@ def move_face(ctx: DockContext, goal: np.ndarray, speed: float | None = None,
     # now (nothing when unloaded); where it ends the load may differ, so
     # re-aim by what is still missing.
     pad = {m: clip(ctx.lag.get(m, 0.0)) if aim_past_lag else 0.0 for m in targets}
-    for _ in range(p.sag_passes):
+    for _ in range(p.sag_passes if aim_past_lag else 1):
         reached = yield from move(ctx, {m: t + pad[m] for m, t in targets.items()}, speed,
                                   tolerance, patience_s, synchronised)
         short = {m: t - ctx.angles[m] for m, t in targets.items() if m not in ctx.dead}

@@ -72,6 +72,17 @@ class DockingProfile:
     spiral_step_m: float = 0.008
     """Spiral search: lateral spacing of the goals' rings (the G3 band sees about +-20 mm)."""
     spiral_rings: int = 4
+    guard_far_share: float = 0.05
+    """G2's guarded close (:mod:`coordinator.docking.guarded`, with a standoff): the far
+    pairs' share of the readings that marks the crossing; 5 % is crossed at 55 +- 2 mm on
+    sampled plates within 30 mm laterally (nominal model), well clear of the noise."""
+    guard_step_m: float = 0.010
+    """... looked for in steps of this along the normal ..."""
+    guard_steps: int = 20
+    """... at most this many ..."""
+    guard_settle_s: float = 3.0
+    """... each read once the chain is still, or after this (g2_long_range_24 tuning trial 1:
+    the tip rang +-40 mm after its joints arrived)."""
     via_step_m: float = 0.050
     """... by way of poses on the straight line from where the tip is, this far apart: one
     joint-space move of a long chain swept the tip through the target plate even with its
