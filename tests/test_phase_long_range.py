@@ -153,6 +153,20 @@ def test_the_spiral_finds_a_target_off_its_declared_pose(rigs) -> None:
     assert math.hypot(*rig.modules.offset()[1:3]) < 1e-3
 
 
+def test_g2_spirals_where_its_guarded_close_ended_when_the_ir_no_longer_sees(rigs) -> None:
+    y_axis = rigs("g2_grow_arm").ctx.poses()[1][:3, 1]
+    rig = rigs("g2_grow_arm", world=shifted("single", 0.016 * y_axis),
+               sees=lambda offset: offset[0] > 0.06 or math.hypot(offset[1], offset[2]) < 0.004)
+    result = run_phase(rig, LongRange())
+
+    assert isinstance(result, Done) and result.method == pb.METHOD_SPIRAL_SEARCH
+    assert "16, 0 mm" in result.why
+    # Seen from the standoff, closed in by the IR, unseen there: the spiral went round the
+    # face at the gap the guarded close left (the fake's IR went dark below 60 mm).
+    assert math.hypot(*rig.modules.offset()[1:3]) < 1e-3
+    assert 0.020 < rig.modules.offset()[0] < 0.060
+
+
 def test_the_3d_spiral_goes_round_the_ring(rigs) -> None:
     z_axis = rigs("g3_dock_3d").ctx.poses()[1][:3, 2]
     rig = rigs("g3_dock_3d", world=shifted("wall", 0.008 * z_axis),

@@ -127,15 +127,21 @@ class LongRange(Phase):
                             patience_s=10.0)
         if not (yield from approach(ctx, patience_s=10.0)):
             raise PhaseFailed(*ctx.waiting)
-        if (yield from look(ctx)):
-            if ctx.profile.standoff_m > 0.0:        # at the standoff: in by the IR
-                why = yield from guarded_close(ctx, lambda gap: plan(ctx, further=gap - ctx.gap))
-                return Done(pb.METHOD_INVERSE_KINEMATICS, why)
-            return Done(pb.METHOD_INVERSE_KINEMATICS, "each face sees the other")
+        further, why = 0.0, "each face sees the other"
+        seen = yield from look(ctx)
+        if seen and ctx.profile.standoff_m > 0.0:
+            # At the standoff: in by the IR, then look again where it ended (the model's
+            # gap there is where the spiral goes, if it must).
+            why = yield from guarded_close(ctx, lambda gap: plan(ctx, further=gap - ctx.gap))
+            further = float(ctx.model_offset()[0]) - ctx.gap
+            seen = yield from look(ctx)
+        if seen:
+            return Done(pb.METHOD_INVERSE_KINEMATICS, why)
         # Spiral search (paper IV-A): goals around the first, ring by ring.
         for point in spiral(ctx):
-            goal = plan(ctx, point)
-            if not (yield from move_face(ctx, goal, required=False, same_branch=False)):
+            goal = plan(ctx, point, further)
+            if not (yield from move_face(ctx, goal, required=False,
+                                         same_branch=ctx.profile.standoff_m > 0.0)):
                 continue
             if (yield from look(ctx)):
                 return Done(pb.METHOD_SPIRAL_SEARCH, f"each face sees the other at spiral point "
