@@ -16,6 +16,10 @@ from physics.parts.mating import mated_pose, nearest_orientation
 from tests.docking_fakes import Rig, rigs, run_phase, shifted  # noqa: F401 (rigs: a fixture)
 
 
+GUARDED = {"guard_min_joints": 1}
+"""Six joints made to go by the standoff and the guarded close (faster fakes than 24)."""
+
+
 def planned_goal(rig: Rig, lateral: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
     """Where long range should aim, from the robot's own (declared) model."""
     t_m, t_t = rig.ctx.poses()
@@ -53,7 +57,7 @@ def test_moves_to_the_ik_goal_and_is_done_when_the_joints_arrive(rigs) -> None:
 @pytest.mark.parametrize("off_m", [0.030, -0.030])
 def test_g2_closes_in_by_the_ir_where_the_model_is_wrong_along_the_normal(rigs, off_m) -> None:
     normal = rigs("g2_grow_arm").ctx.poses()[1][:3, 0]
-    rig = rigs("g2_grow_arm", world=shifted("single", off_m * normal))
+    rig = rigs("g2_grow_arm", world=shifted("single", off_m * normal), profile=GUARDED)
     result = run_phase(rig, LongRange())
 
     assert isinstance(result, Done) and "far pairs' share crossed" in result.why
@@ -93,14 +97,6 @@ def lateral_of(rig: Rig, goal: np.ndarray) -> np.ndarray:
     return (invert(t_t) @ goal)[1:3, 3] - (invert(t_t) @ planned_goal(rig))[1:3, 3]
 
 
-def at_the_gap(rig: Rig) -> list[np.ndarray]:
-    """The IK goals at the approach gap (not the way there: the standoff and its via poses)."""
-    gap = planned_goal(rig)
-    _, t_t = rig.ctx.poses()
-    return [g for g in rig.bus.ik_goals()
-            if abs((invert(t_t) @ g)[0, 3] - (invert(t_t) @ gap)[0, 3]) < 1e-4]
-
-
 def test_g2_goes_by_way_of_the_standoff_and_never_closer_than_the_gap(rigs) -> None:
     rig = rigs("g2_long_range_24")
     p = rig.ctx.profile
@@ -134,9 +130,9 @@ def test_the_spiral_searches_ring_by_ring_when_the_ir_sees_nothing(rigs) -> None
     assert (result.value, result.limit) == (0.0, rig.ctx.profile.ir_seen_counts)
     p = rig.ctx.profile
     rings = [r * p.spiral_step_m for r in range(1, p.spiral_rings + 1)]
-    # Planar: in the plane only, each ring on both sides (G2 looked first from its standoff).
-    expected = [(s * r, 0.0) for r in rings for s in (1, -1)]
-    asked = [lateral_of(rig, g) for g in at_the_gap(rig)]
+    # Planar: in the plane only, each ring on both sides.
+    expected = [(0.0, 0.0)] + [(s * r, 0.0) for r in rings for s in (1, -1)]
+    asked = [lateral_of(rig, g) for g in rig.bus.ik_goals()]
     np.testing.assert_allclose(asked, expected, atol=2e-4)
 
 
@@ -149,14 +145,15 @@ def test_the_spiral_finds_a_target_off_its_declared_pose(rigs) -> None:
 
     assert isinstance(result, Done) and result.method == pb.METHOD_SPIRAL_SEARCH
     assert "16, 0 mm" in result.why
-    assert len(at_the_gap(rig)) == 3               # +-8 mm, then +16 mm (after the standoff)
+    assert len(rig.bus.ik_goals()) == 4            # the plain goal, +-8 mm, then +16 mm
     assert math.hypot(*rig.modules.offset()[1:3]) < 1e-3
 
 
 def test_g2_spirals_where_its_guarded_close_ended_when_the_ir_no_longer_sees(rigs) -> None:
     y_axis = rigs("g2_grow_arm").ctx.poses()[1][:3, 1]
     rig = rigs("g2_grow_arm", world=shifted("single", 0.016 * y_axis),
-               sees=lambda offset: offset[0] > 0.06 or math.hypot(offset[1], offset[2]) < 0.004)
+               sees=lambda offset: offset[0] > 0.06 or math.hypot(offset[1], offset[2]) < 0.004,
+               profile=GUARDED)
     result = run_phase(rig, LongRange())
 
     assert isinstance(result, Done) and result.method == pb.METHOD_SPIRAL_SEARCH

@@ -48,6 +48,12 @@ def between(a: np.ndarray, b: np.ndarray, fraction: float) -> np.ndarray:
     return out
 
 
+def guarded(ctx: DockContext) -> bool:
+    """Does this docking go by a standoff and the guarded close (profile: long chains)?"""
+    p = ctx.profile
+    return p.standoff_m > 0.0 and len(ctx.model.mover.module_ids) >= p.guard_min_joints
+
+
 def approach(ctx: DockContext, patience_s: float = 2.0) -> Motion:
     """To the goal, or (with a standoff) to the goal backed off by it, along the straight
     line from where the tip is (via poses); the guarded close goes on from there. True when
@@ -55,7 +61,7 @@ def approach(ctx: DockContext, patience_s: float = 2.0) -> Motion:
     chain's tip sweeps a wide path in one long joint-space move, and it ran through the
     target plate."""
     p = ctx.profile
-    if p.standoff_m <= 0.0:
+    if not guarded(ctx):
         return (yield from move_face(ctx, plan(ctx), patience_s=patience_s,
                                      required=False, same_branch=False))
     start, standoff = ctx.poses()[0], plan(ctx, (0.0, 0.0), p.standoff_m)
@@ -129,7 +135,7 @@ class LongRange(Phase):
             raise PhaseFailed(*ctx.waiting)
         further, why = 0.0, "each face sees the other"
         seen = yield from look(ctx)
-        if seen and ctx.profile.standoff_m > 0.0:
+        if seen and guarded(ctx):
             # At the standoff: in by the IR, then look again where it ended (the model's
             # gap there is where the spiral goes, if it must).
             why = yield from guarded_close(ctx, lambda gap: plan(ctx, further=gap - ctx.gap))
@@ -141,7 +147,7 @@ class LongRange(Phase):
         for point in spiral(ctx):
             goal = plan(ctx, point, further)
             if not (yield from move_face(ctx, goal, required=False,
-                                         same_branch=ctx.profile.standoff_m > 0.0)):
+                                         same_branch=guarded(ctx))):
                 continue
             if (yield from look(ctx)):
                 return Done(pb.METHOD_SPIRAL_SEARCH, f"each face sees the other at spiral point "

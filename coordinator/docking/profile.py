@@ -72,6 +72,12 @@ class DockingProfile:
     spiral_step_m: float = 0.008
     """Spiral search: lateral spacing of the goals' rings (the G3 band sees about +-20 mm)."""
     spiral_rings: int = 4
+    guard_min_joints: int = 12
+    """Only a moving chain of at least this many joints goes by the standoff and the guarded
+    close: a 24-segment arm's model errs by tens of millimetres along the normal
+    (g2_long_range_24), a six-segment arm's by a few (g2_grow_arm), where the one move of the
+    paper ends in the band and the IR's narrow view at the approach gap is what starts the
+    spiral (tests/scenarios/spiral_search.toml: seen from afar, a face 36 mm off)."""
     guard_far_share: float = 0.05
     """G2's guarded close (:mod:`coordinator.docking.guarded`, with a standoff): the far
     pairs' share of the readings that marks the crossing; 5 % is crossed at 55 +- 2 mm on
