@@ -50,12 +50,7 @@ def docked_pose_residual(scenario: str, trial: int) -> tuple[float, float]:
     return best.residual_translation, best.residual_rotation
 
 
-@pytest.mark.parametrize("scenario", [
-    "g3_two_nodes_3d",
-    pytest.param("g3_dock_3d", marks=pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-        "its wall frame error puts the docked pose beyond the seven-segment arm's reach: "
-        "1.3-5.4 mm (median 3.2) and 1.7-7.0 degrees short on tuning trials 0..47"))),
-])
+@pytest.mark.parametrize("scenario", ["g3_two_nodes_3d", "g3_dock_3d"])
 def test_the_true_docked_pose_is_within_the_moving_chains_reach(scenario: str) -> None:
     translation, rotation = docked_pose_residual(scenario, 0)
     assert translation * 1e3 < SEATED.lateral_mm and math.degrees(rotation) < SEATED.roll_deg, (
