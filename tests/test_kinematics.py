@@ -10,7 +10,8 @@ import pytest
 
 from coordinator.kinematics import residuals
 from coordinator.kinematics import ChainLink, DHChain, IKOptions, solve_ik, solve_loop
-from physics.parts.geometry import FLIP, invert, rot_x, rot_z, rotation_vector, trans_x, transform
+from physics.parts.geometry import (FLIP, interpolate_pose, invert, rot_x, rot_z,
+                                    rotation_from_vector, rotation_vector, trans_x, transform)
 from physics.parts.mating import (PlatePose, face_offset, incremental_goal, mated_pose,
                                   mated_transform, mating_error, nearest_orientation,
                                   pose_from_offset)
@@ -259,6 +260,23 @@ def test_rotation_vector_is_the_inverse_of_rodrigues_even_near_pi() -> None:
             rv = rotation_vector(rot)
             assert np.allclose(rodrigues(rv), rot, atol=1e-9)
             assert abs(np.linalg.norm(rv) - angle) < 1e-7
+
+
+def test_rotation_from_vector_is_rodrigues_and_interpolate_pose_goes_straight() -> None:
+    rng = np.random.default_rng(5)
+    for angle in [0.0, 1e-13, 0.4, 2.9]:
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        assert np.allclose(rotation_from_vector(angle * axis), rodrigues(angle * axis),
+                           atol=1e-12)
+    a = transform((0.1, -0.2, 0.3), (0.2, -0.4, 1.0))
+    b = transform((-0.3, 0.1, 0.0), (-0.5, 0.3, 2.0))
+    assert np.allclose(interpolate_pose(a, b, 0.0), a, atol=1e-12)
+    assert np.allclose(interpolate_pose(a, b, 1.0), b, atol=1e-9)
+    half = interpolate_pose(a, b, 0.5)
+    assert np.allclose(half[:3, 3], (a[:3, 3] + b[:3, 3]) / 2, atol=1e-12)
+    turn = rotation_vector(a[:3, :3].T @ b[:3, :3])
+    assert np.allclose(rotation_vector(a[:3, :3].T @ half[:3, :3]), turn / 2, atol=1e-9)
 
 
 # --------------------------------------------------------------------- IK

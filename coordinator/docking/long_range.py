@@ -20,7 +20,7 @@ from coordinator.docking.guarded import guarded_close
 from coordinator.docking.motion import Motion, move, move_face
 from coordinator.docking.phase import Done, Phase, PhaseFailed, Script
 from coordinator.kinematics import feasibility
-from physics.parts.geometry import rotation_vector, transform
+from physics.parts.geometry import interpolate_pose, transform
 from physics.parts.mating import mated_pose, nearest_orientation
 
 
@@ -33,19 +33,6 @@ def plan(ctx: DockContext, lateral: tuple[float, float] = (0.0, 0.0),
     ctx.orientation = nearest_orientation(t_m, t_t)
     return mated_pose(t_t @ transform((0.0, lateral[0], lateral[1])), ctx.orientation,
                       ctx.gap + further)
-
-
-def between(a: np.ndarray, b: np.ndarray, fraction: float) -> np.ndarray:
-    """The pose ``fraction`` of the way from ``a`` to ``b``: along the straight line, turning
-    about one axis."""
-    v = rotation_vector(a[:3, :3].T @ b[:3, :3]) * fraction
-    angle = float(np.linalg.norm(v))
-    k = np.zeros((3, 3)) if angle < 1e-12 else np.cross(np.eye(3), v / angle)
-    turn = np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * (k @ k)
-    out = np.eye(4)
-    out[:3, :3] = a[:3, :3] @ turn
-    out[:3, 3] = a[:3, 3] + fraction * (b[:3, 3] - a[:3, 3])
-    return out
 
 
 def guarded(ctx: DockContext) -> bool:
@@ -68,7 +55,7 @@ def approach(ctx: DockContext, patience_s: float = 2.0) -> Motion:
     vias = max(1, math.ceil(float(np.linalg.norm(standoff[:3, 3] - start[:3, 3])) / p.via_step_m))
     reached = False
     for i in range(1, vias + 1):
-        reached = yield from move_face(ctx, between(start, standoff, i / vias),
+        reached = yield from move_face(ctx, interpolate_pose(start, standoff, i / vias),
                                        patience_s=patience_s,
                                        tolerance=p.via_tolerance_rad if i < vias else None,
                                        required=False, synchronised=True, aim_past_lag=False)

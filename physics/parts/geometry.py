@@ -173,6 +173,23 @@ def rotation_vector(rot: np.ndarray) -> np.ndarray:
     return axis * angle
 
 
+def rotation_from_vector(v: np.ndarray) -> np.ndarray:
+    """The rotation matrix of axis times angle ``v`` (Rodrigues): the SO(3) exponential."""
+    angle = float(np.linalg.norm(v))
+    k = np.zeros((3, 3)) if angle < 1e-12 else np.cross(np.eye(3), v / angle)
+    return np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * (k @ k)
+
+
+def interpolate_pose(a: np.ndarray, b: np.ndarray, fraction: float) -> np.ndarray:
+    """The pose ``fraction`` of the way from transform ``a`` to ``b``: along the straight
+    line, turning about one axis."""
+    out = np.eye(4)
+    out[:3, :3] = a[:3, :3] @ rotation_from_vector(
+        rotation_vector(a[:3, :3].T @ b[:3, :3]) * fraction)
+    out[:3, 3] = a[:3, 3] + fraction * (b[:3, 3] - a[:3, 3])
+    return out
+
+
 def quat_from_matrix(rot: np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z) of a rotation matrix (3x3, or a 4x4's rotation), w >= 0."""
     m = np.asarray(rot, dtype=float)
