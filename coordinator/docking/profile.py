@@ -95,8 +95,6 @@ class DockingProfile:
     joints arriving together (g2_long_range_24 tuning trials 6 and 13) ..."""
     via_tolerance_rad: float = math.radians(1.0)
     """... each passed once every joint is within this of it ..."""
-    approach_step_m: float = 0.020
-    """... in steps of this: short moves keep the tip near the line between the plates."""
     synchronised_floor: float = 0.02
     """A synchronised move's slowest joint, as a fraction of the move's speed (0 would mean
     the firmware's default speed)."""
