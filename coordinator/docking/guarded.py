@@ -50,8 +50,7 @@ def crossing_gap(generation: str, share: float) -> float:
     gaps = np.arange(0.020, 0.150, 0.0005)
     offsets = np.tile(aligned_offset(0.0), (len(gaps), 1))
     offsets[:, 0] = gaps
-    model = mr.centering_model(generation, offsets)
-    shares = model[:, far_pairs(generation)].sum(axis=1) / np.maximum(model.sum(axis=1), 1e-9)
+    shares = np.array([far_share(generation, r) for r in mr.centering_model(generation, offsets)])
     above = np.nonzero(shares > share)[0]
     if not above.size:
         raise ValueError(f"{generation}: the far pairs' share never reaches {share}")
