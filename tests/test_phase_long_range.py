@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -9,6 +10,7 @@ import pytest
 
 from bus.catalogue import JOINT_COMMAND, SLOT_ASSIGN
 from bus.proto import polybot_pb2 as pb
+from coordinator.docking import long_range
 from coordinator.docking.long_range import LongRange
 from coordinator.docking.phase import Done, Failed
 from physics.parts.geometry import invert, transform
@@ -95,6 +97,30 @@ def lateral_of(rig: Rig, goal: np.ndarray) -> np.ndarray:
     """(y, z) of an IK goal off the plain one, in the target face's frame."""
     _, t_t = rig.ctx.poses()
     return (invert(t_t) @ goal)[1:3, 3] - (invert(t_t) @ planned_goal(rig))[1:3, 3]
+
+
+def test_after_the_branch_clear_of_the_robot_it_moves_to_the_goal_it_checked(
+        rigs, monkeypatch) -> None:
+    rig = rigs("g3_dock_3d")
+    rig.warm_up()
+    chosen = nearest_orientation(*rig.ctx.poses())
+    checked = planned_goal(rig)
+    real_check = long_range.feasibility.check
+
+    def with_a_detour(chain, goal, *args, **kwargs):
+        # A detour that turns the face about its normal: from there another mating
+        # orientation is the nearest, which the goal and the IR slots must not follow.
+        verdict = real_check(chain, goal, *args, **kwargs)
+        detour = np.array(rig.ctx.theta(chain))
+        detour[0] += 1.2
+        return dataclasses.replace(verdict, alternative=detour)
+
+    monkeypatch.setattr(long_range.feasibility, "check", with_a_detour)
+    result = run_phase(rig, LongRange())
+
+    assert isinstance(result, Done)
+    assert rig.ctx.orientation == chosen
+    np.testing.assert_allclose(rig.bus.ik_goals()[0], checked, atol=1e-6)
 
 
 def test_g2_goes_by_way_of_the_standoff_and_never_closer_than_the_gap(rigs) -> None:

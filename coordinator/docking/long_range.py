@@ -24,15 +24,18 @@ from physics.parts.geometry import interpolate_pose, transform
 from physics.parts.mating import mated_pose, nearest_orientation
 
 
+def choose_orientation(ctx: DockContext) -> None:
+    """Set ``ctx.orientation`` to the mating orientation nearest the faces' poses now: chosen
+    once, before anything moves, so the IR slots and every later goal share it."""
+    ctx.orientation = nearest_orientation(*ctx.poses())
+
+
 def plan(ctx: DockContext, lateral: tuple[float, float] = (0.0, 0.0),
          further: float = 0.0) -> np.ndarray:
-    """The goal: mated on the target face in the nearest orientation, the approach gap (and
-    ``further``) apart, moved ``lateral`` (y, z in the target face's frame); sets
-    ``ctx.orientation``."""
-    t_m, t_t = ctx.poses()
-    ctx.orientation = nearest_orientation(t_m, t_t)
-    return mated_pose(t_t @ transform((0.0, lateral[0], lateral[1])), ctx.orientation,
-                      ctx.gap + further)
+    """The goal: mated on the target face in ``ctx.orientation``, the approach gap (and
+    ``further``) apart, moved ``lateral`` (y, z in the target face's frame)."""
+    return mated_pose(ctx.poses()[1] @ transform((0.0, lateral[0], lateral[1])),
+                      ctx.orientation, ctx.gap + further)
 
 
 def guarded(ctx: DockContext) -> bool:
@@ -41,15 +44,15 @@ def guarded(ctx: DockContext) -> bool:
     return p.standoff_m > 0.0 and len(ctx.model.mover.module_ids) >= p.guard_min_joints
 
 
-def approach(ctx: DockContext, patience_s: float = 2.0) -> Motion:
-    """To the goal, or (with a standoff) to the goal backed off by it, along the straight
+def approach(ctx: DockContext, goal: np.ndarray, patience_s: float = 2.0) -> Motion:
+    """To ``goal``, or (with a standoff) to the goal backed off by it, along the straight
     line from where the tip is (via poses); the guarded close goes on from there. True when
     the last move arrived. Beyond the paper (III-A moves straight to the goal): a long
     chain's tip sweeps a wide path in one long joint-space move, and it ran through the
     target plate."""
     p = ctx.profile
     if not guarded(ctx):
-        return (yield from move_face(ctx, plan(ctx), patience_s=patience_s,
+        return (yield from move_face(ctx, goal, patience_s=patience_s,
                                      required=False, same_branch=False))
     start, standoff = ctx.poses()[0], plan(ctx, (0.0, 0.0), p.standoff_m)
     vias = max(1, math.ceil(float(np.linalg.norm(standoff[:3, 3] - start[:3, 3])) / p.via_step_m))
@@ -112,13 +115,14 @@ class LongRange(Phase):
         return pb.METHOD_INVERSE_KINEMATICS
 
     def run(self, ctx: DockContext) -> Script:
+        choose_orientation(ctx)
         goal = plan(ctx)
         verdict = check_reach(ctx, goal)
         ctx.ir.start(ctx.now, ctx.orientation)
         if verdict.alternative is not None:    # the branch clear of the robot, then the goal
             yield from move(ctx, dict(zip(ctx.model.mover.module_ids, verdict.alternative)),
                             patience_s=10.0)
-        if not (yield from approach(ctx, patience_s=10.0)):
+        if not (yield from approach(ctx, goal, patience_s=10.0)):
             raise PhaseFailed(*ctx.waiting)
         further, why = 0.0, "each face sees the other"
         seen = yield from look(ctx)
