@@ -76,6 +76,9 @@ REASONS: dict[int, ReasonText] = {
     pb.REASON_DRIVE_OVERLOAD: ReasonText(
         "a joint would hold more against gravity than its drive can",
         "a pose the drives can hold", "{value:.2f} N m, limit {limit:.2f} N m"),
+    pb.REASON_GAP_NOT_FOUND: ReasonText(
+        "the guarded close stepped along the normal and the IR never showed the gap",
+        "the IR to show the gap on the guarded close", "step {value:.0f}, limit {limit:.0f}"),
 }
 
 PHASES: dict[int, str] = {pb.LONG_RANGE: "long_range", pb.MEDIUM_RANGE: "medium_range",

@@ -148,6 +148,20 @@ def test_g2_goes_by_way_of_the_standoff_and_never_closer_than_the_gap(rigs) -> N
     assert rig.modules.offset()[0] == pytest.approx(goal_gap, abs=3e-3)
 
 
+def test_a_guarded_close_that_never_finds_the_gap_fails_with_its_own_reason(
+        rigs, monkeypatch) -> None:
+    from coordinator.docking import guarded
+    monkeypatch.setattr(guarded, "far_share", lambda generation, r: 0.0)   # never "far"
+    rig = rigs("g2_grow_arm", profile=GUARDED)
+    p = rig.ctx.profile
+    result = run_phase(rig, LongRange())
+
+    assert result == Failed(pb.REASON_GAP_NOT_FOUND, p.guard_steps, p.guard_steps)
+    # Each step out was one move along the normal, and none closer than the standoff.
+    assert rig.ctx.model_offset()[0] == pytest.approx(
+        rig.ctx.gap + p.standoff_m + p.guard_steps * p.guard_step_m, abs=2e-3)
+
+
 def test_the_spiral_searches_ring_by_ring_when_the_ir_sees_nothing(rigs) -> None:
     rig = rigs("g2_grow_arm", sees=lambda offset: False)
     result = run_phase(rig, LongRange())

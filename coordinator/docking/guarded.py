@@ -88,7 +88,7 @@ def guarded_close(ctx: DockContext, goal: Goal) -> Motion:
     edge = crossing_gap(ctx.gen, p.guard_far_share)
     previous: tuple[float, float] | None = None            # (model gap, far share)
     for step in range(p.guard_steps):
-        ctx.wait_for(pb.REASON_IR_NOT_SEEN, step, p.guard_steps)
+        ctx.wait_for(pb.REASON_GAP_NOT_FOUND, step, p.guard_steps)
         yield from settle(ctx, p.guard_settle_s)
         r = yield from readings(ctx, ctx.now)
         share, gap = far_share(ctx.gen, r), float(ctx.model_offset()[0])
@@ -100,4 +100,4 @@ def guarded_close(ctx: DockContext, goal: Goal) -> Motion:
                    f"{at * 1e3:.0f} mm"
         previous = (gap, share)
         yield from to_model_gap(ctx, goal, gap - p.guard_step_m if far else gap + p.guard_step_m)
-    raise PhaseFailed(pb.REASON_IR_NOT_SEEN, p.guard_steps, p.guard_steps)
+    raise PhaseFailed(pb.REASON_GAP_NOT_FOUND, p.guard_steps, p.guard_steps)
