@@ -10,6 +10,7 @@ import pytest
 from bus.catalogue import JOINT_COMMAND, LATCH_COMMAND, LATCH_REPORT
 from bus.proto import polybot_pb2 as pb
 from coordinator.docking.phase import Done, Failed
+from coordinator.docking.motion import seek_tilt
 from coordinator.docking.short_range import ShortRange
 from physics.parts.geometry import invert, transform
 from tests.docking_fakes import Rig, at_medium_end, rigs, run_phase  # noqa: F401 (rigs: a fixture)
@@ -119,12 +120,55 @@ def test_g3_in_3d_wiggles_up_down_and_in_pitch_too(rigs) -> None:
     result = run_phase(rig, ShortRange())
 
     assert result == Failed(pb.REASON_PINS_NOT_SEATED, 1, 1)
-    expected = wiggles(rig.ctx.profile, planar=False)
+    p = rig.ctx.profile
+    expected = wiggles(p, planar=False)
     n_press = press_steps(rig, rig.ctx.press_from[1])
+    # Between the press and the wiggle, the tilt search (seek_tilt): a light press, then
+    # each probe and back. The fake plates never touch, so every probe reaches the same
+    # depth as its reference and none is kept: the wiggle is about the untilted press.
+    n_seek = 1 + 2 * 4
     goals = rig.bus.ik_goals()
-    wiggled = [invert(goals[n_press - 1]) @ g for g in goals[n_press:n_press + len(expected)]]
+    seek = [invert(rig.ctx.press_from[0]) @ g for g in goals[n_press:n_press + n_seek]]
+    probes = [transform((0, 0, 0), rpy) for rpy in ((0, p.tilt_step_rad, 0), (0, -p.tilt_step_rad, 0),
+                                                   (0, 0, p.tilt_step_rad), (0, 0, -p.tilt_step_rad))]
+    np.testing.assert_allclose([s[:3, :3] for s in seek[1::2]], [q[:3, :3] for q in probes],
+                               atol=1e-9)
+    np.testing.assert_allclose([s[:3, :3] for s in seek[0::2]], [np.eye(3)] * 5, atol=1e-9)
+    pressed = goals[n_press - 1]
+    np.testing.assert_allclose(goals[n_press + n_seek], pressed, atol=1e-9)
+    first = n_press + n_seek + 1
+    wiggled = [invert(pressed) @ g for g in goals[first:first + len(expected)]]
     np.testing.assert_allclose(wiggled, expected, atol=1e-9)
-    assert len(goals) == n_press + len(expected) + press_steps(rig, 0.0)
+    assert len(goals) == first + len(expected) + press_steps(rig, 0.0)
+
+
+def test_g3_in_3d_keeps_the_tilts_that_let_the_face_in_deeper(rigs) -> None:
+    """A plate standing on its edge 3 degrees off in pitch: the face goes deeper only as
+    the press tilts toward flush; the search keeps those tilts and stops once flush."""
+    rig = at_medium_end(rigs, "g3_dock_3d")
+    p = rig.ctx.profile
+    t_m = rig.ctx.poses()[0]
+    flush = math.radians(3.0)
+
+    def depth() -> float:               # the edge blocks the face short of a flush contact
+        goals = rig.bus.ik_goals()
+        goal = invert(t_m) @ goals[-1] if goals else np.eye(4)
+        pitch = math.asin(-goal[2, 0])
+        return min(float(goal[0, 3]), 0.001 - 0.0225 * math.sin(abs(pitch - flush)))
+
+    ctx = rig.ctx
+    motion = seek_tilt(ctx, t_m, depth)
+    tilt = None
+    for _ in range(20000):
+        rig.tick()
+        try:
+            next(motion)
+        except StopIteration as end:
+            tilt = end.value
+            break
+    assert tilt is not None
+    np.testing.assert_allclose(tilt, transform((0, 0, 0), (0, 2 * p.tilt_step_rad, 0)),
+                               atol=1e-9)
 
 
 @pytest.mark.parametrize("scenario", ["g2_grow_arm", "g3_dock_7_1"])

@@ -192,6 +192,51 @@ def wiggle(ctx: DockContext, press: np.ndarray) -> Motion:
                              patience_s=0.3, required=False)
 
 
+def seek_tilt(ctx: DockContext, t_m: np.ndarray, depth: Callable[[], float]) -> Motion:
+    """3-D, pressed at a tilted plate's edge: lightly pressed (``tilt_preload_m`` past where
+    the face stopped), tilt the face by ``tilt_step_rad`` each way about the two in-face
+    axes and keep a tilt it goes deeper with (a plate flush with the other one goes in
+    further than one standing on its edge). Returns the tilt found, in ``t_m``'s frame.
+
+    Beyond the paper: medium range in 3-D can end 4-6 degrees tilted that the IR's
+    balance never showed (g3_dock_3d tuning trials 1 and 4: the readings balanced 5-6
+    degrees off in tilt at 11-16 mm, where the nominal model sees a degree), and the
+    pins seat only within a degree. The contact is the only sensor left there; a full
+    press drives the joints to their torque limit, where they no longer follow a tilt.
+    """
+    p = ctx.profile
+    a = p.tilt_step_rad
+    probes = [transform((0, 0, 0), rpy) for rpy in
+              ((0, a, 0), (0, -a, 0), (0, 0, a), (0, 0, -a))]
+    tilt = np.eye(4)
+
+    def light(at: float, r: np.ndarray) -> Motion:
+        return (yield from move_face(ctx, t_m @ transform((at, 0, 0)) @ r,
+                                     speed=p.small_speed_rad_s, patience_s=0.3,
+                                     required=False))
+
+    # Every probe and its untilted reference aim at the same depth: a face that moves
+    # freely reaches it either way, and nothing is kept.
+    goal = depth() + p.tilt_preload_m
+    yield from light(goal, tilt)
+    for _ in range(p.tilt_rounds):
+        kept = False
+        for probe in probes:
+            if ctx.latched():
+                return tilt
+            ref = depth()
+            yield from light(goal, tilt @ probe)
+            kept = depth() - ref > p.tilt_deeper_m
+            if kept:
+                tilt, goal = tilt @ probe, depth() + p.tilt_preload_m
+            yield from light(goal, tilt)
+            if kept:
+                break
+        if not kept:
+            break
+    return tilt
+
+
 def press(ctx: DockContext, t_m: np.ndarray, gap: float, wiggling: bool = True) -> Motion:
     """From pose ``t_m``, ``gap`` from contact: forward along the face normal past contact,
     then (``wiggling``) wiggle while pressing until latched. Leaves the pressed pose in
@@ -222,6 +267,11 @@ def press(ctx: DockContext, t_m: np.ndarray, gap: float, wiggling: bool = True) 
         yield from move_face(ctx, goal, speed=p.small_speed_rad_s, patience_s=0.5,
                              required=False)
         free = along() - before > 0.5 * p.forward_step_m
+    if wiggling and not ctx.planar and p.tilt_rounds and not ctx.latched():
+        tilt = yield from seek_tilt(ctx, t_m, along)
+        goal = goal @ tilt
+        yield from move_face(ctx, goal, speed=p.small_speed_rad_s, patience_s=0.5,
+                             required=False)
     ctx.pressed_at = goal
     if wiggling:
         yield from wiggle(ctx, goal)

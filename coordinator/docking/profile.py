@@ -152,6 +152,16 @@ class DockingProfile:
 
     # -- short range and latching
     wiggle_rad: float = math.radians(1.5)
+    tilt_step_rad: float = math.radians(1.5)
+    """3-D short range, pressed but not latched: the press is tilted this much each way
+    about the in-face axes, ...  (:func:`coordinator.docking.motion.seek_tilt`) ..."""
+    tilt_preload_m: float = 0.001
+    """... pressed this far past where the face stopped (not the full press) ..."""
+    tilt_deeper_m: float = 0.0003
+    """... and a tilt kept when the face went at least this much deeper with it ..."""
+    tilt_rounds: int = 5
+    """... at most this many times (g3_dock_3d tuning trials 1 and 4 ended medium range
+    4.6 and 5.9 degrees tilted; 0: never)."""
     forward_step_m: float = 0.003
     """The press goes in straight steps of this: one long joint-space move would swing the
     face off the line between the plates."""
