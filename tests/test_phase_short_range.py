@@ -129,8 +129,8 @@ def test_g3_in_3d_wiggles_up_down_and_in_pitch_too(rigs) -> None:
     n_seek = 1 + 2 * 4
     goals = rig.bus.ik_goals()
     seek = [invert(rig.ctx.press_from[0]) @ g for g in goals[n_press:n_press + n_seek]]
-    probes = [transform((0, 0, 0), rpy) for rpy in ((0, p.tilt_step_rad, 0), (0, -p.tilt_step_rad, 0),
-                                                   (0, 0, p.tilt_step_rad), (0, 0, -p.tilt_step_rad))]
+    a = p.tilt_step_rad
+    probes = [transform((0, 0, 0), rpy) for rpy in ((0, a, 0), (0, -a, 0), (0, 0, a), (0, 0, -a))]
     np.testing.assert_allclose([s[:3, :3] for s in seek[1::2]], [q[:3, :3] for q in probes],
                                atol=1e-9)
     np.testing.assert_allclose([s[:3, :3] for s in seek[0::2]], [np.eye(3)] * 5, atol=1e-9)
