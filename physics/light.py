@@ -120,29 +120,42 @@ class LightField:
                                       p.emitter))
 
     def sample(self, module: int, requests: list[pb.SampleRequest]) -> list[pb.PhotoSample]:
-        """Read every requested detector of ``module`` at its instant."""
+        """Read every requested detector of ``module`` at its instant.
+
+        The light of each pulse is added sample by sample on floats, in pulse
+        order: the same additions, so the same bits, as numpy's masked ``+=``
+        over the batch, without a handful of array calls per pulse.
+        """
         out: list[pb.PhotoSample] = []
         hw = self.hardware[module]
         offset_s, rate = hw.clock_offset_s, 1.0 + hw.clock_drift_ppm * 1e-6
+        wanted = [(r.id, r.face, r.detector, r.at_local_ns) for r in requests]
         for face in (0, 1):
             receiving = (module, face)
             n_det = self.plates[receiving].detector_positions.shape[0]
-            batch = [r for r in requests if r.face == face and r.detector < n_det]
+            batch = [r for r in wanted if r[1] == face and r[2] < n_det]
             if not batch:
                 continue
-            times = [(r.at_local_ns * 1e-9 - offset_s) / rate for r in batch]   # as _sim_s
-            t = np.array(times)
-            det = np.array([r.detector for r in batch])
-            level = np.asarray(self.ambient[receiving].level(t), dtype=float).reshape(-1)
+            times = [(r[3] * 1e-9 - offset_s) / rate for r in batch]   # as _sim_s
+            level = np.asarray(self.ambient[receiving].level(np.array(times)),
+                               dtype=float).reshape(-1)
             first, last = min(times), max(times)
+            lit_level: list[float] | None = None
             for p in self.pulses:
                 # Dark at every sample, or lit on this module's own plates: it adds nothing.
                 if p.off_s <= first or p.on_s > last or p.module == module:
                     continue
-                lit = (p.on_s <= t) & (t < p.off_s)
-                if lit.any():
-                    level[lit] += self.matrix((p.module, p.face), receiving)[p.emitter, det[lit]]
+                on_s, off_s, row = p.on_s, p.off_s, None
+                for i, t in enumerate(times):
+                    if on_s <= t < off_s:
+                        if row is None:
+                            row = self.matrix((p.module, p.face), receiving)[p.emitter].tolist()
+                            if lit_level is None:
+                                lit_level = level.tolist()
+                        lit_level[i] += row[batch[i][2]]
+            if lit_level is not None:
+                level = np.array(lit_level)
             sd = np.hypot(self.noise.read_sigma, self.noise.relative_sigma * level)
             counts = adc(level + self.rng.normal(0.0, 1.0, level.shape) * sd)
-            out.extend(pb.PhotoSample(id=r.id, counts=c) for r, c in zip(batch, counts.tolist()))
+            out.extend(pb.PhotoSample(id=r[0], counts=c) for r, c in zip(batch, counts.tolist()))
         return out
