@@ -51,18 +51,19 @@ class EmulatedJoint(Joint):
 
 
 class EmulatedIr(IrHardware):
+    """Pulses and requests wait as plain tuples; the tick's :class:`~bus.proto.polybot_pb2.Drive`
+    is built from them once (a message each, then a copy into the drive, cost twice that)."""
+
     def __init__(self) -> None:
-        self.pulses: list[pb.EmitterPulse] = []
-        self.requests: list[pb.SampleRequest] = []
+        self.pulses: list[tuple[int, int, int, int]] = []     # face, emitter, on, off (local ns)
+        self.requests: list[tuple[int, int, int, int]] = []   # id, face, detector, at (local ns)
         self.returned: list[tuple[int, int]] = []
 
     def pulse(self, face: int, emitter: int, on_local_ns: int, off_local_ns: int) -> None:
-        self.pulses.append(pb.EmitterPulse(face=face, emitter=emitter, on_local_ns=on_local_ns,
-                                           off_local_ns=off_local_ns))
+        self.pulses.append((face, emitter, on_local_ns, off_local_ns))
 
     def sample(self, request_id: int, face: int, detector: int, at_local_ns: int) -> None:
-        self.requests.append(pb.SampleRequest(id=request_id, face=face, detector=detector,
-                                              at_local_ns=at_local_ns))
+        self.requests.append((request_id, face, detector, at_local_ns))
 
     def levels(self) -> list[tuple[int, int]]:
         return self.returned
@@ -125,11 +126,16 @@ class EmulatedSegment(SegmentHardware):
         j = self.joint
         frames = self.node.transport.frames_sent()
         bus_frames, self._frames_counted = frames - self._frames_counted, frames
-        self.node.publish(DRIVE, pb.Drive(tick=self.tick, setpoint_rad=j.setpoint_rad,
-                                          torque_limit_nm=j.torque_limit_nm,
-                                          pulses=self.ir.pulses, samples=self.ir.requests,
-                                          latches=[pb.LatchDrive(face=f, sma_current_a=i) for f, i
-                                                   in sorted(self.latches.currents.items()) if i],
-                                          ir_tx=self.link.outgoing, bus_frames=bus_frames),
-                          module=self.module_id)
+        drive = pb.Drive(tick=self.tick, setpoint_rad=j.setpoint_rad,
+                         torque_limit_nm=j.torque_limit_nm, ir_tx=self.link.outgoing,
+                         bus_frames=bus_frames)
+        add_pulse, add_sample = drive.pulses.add, drive.samples.add
+        for face, emitter, on, off in self.ir.pulses:
+            add_pulse(face=face, emitter=emitter, on_local_ns=on, off_local_ns=off)
+        for sid, face, detector, at in self.ir.requests:
+            add_sample(id=sid, face=face, detector=detector, at_local_ns=at)
+        for face, current in sorted(self.latches.currents.items()):
+            if current:
+                drive.latches.add(face=face, sma_current_a=current)
+        self.node.publish(DRIVE, drive, module=self.module_id)
         self.ir.pulses, self.ir.requests, self.link.outgoing = [], [], []
