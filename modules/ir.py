@@ -111,11 +111,11 @@ class IrDriver:
     # -- each tick ----------------------------------------------------------
     def plan(self, start_ns: int, end_ns: int, hw: IrHardware) -> None:
         """Schedule the pulses and samples of local window [start, end) on ``hw``."""
-        if not self.cycle_ns or not self.owners:
-            return
+        mine = self.my_slots
+        if not self.cycle_ns or not mine:
+            return          # no slot of its own: this module neither emits nor samples
         sub = self.slot_ns // EMITTERS
         dark = int(sub * DARK_FRACTION)
-        mine = self.my_slots
         schedule = sorted(self.owners.items())
         first = math.floor((start_ns - self.phase0_ns) / self.cycle_ns)
         last = math.floor((end_ns - self.phase0_ns) / self.cycle_ns)
