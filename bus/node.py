@@ -124,6 +124,7 @@ class Node:
         self.lost: Counter[str] = Counter()           # by topic: numbers skipped on a key
         self.out_of_order: Counter[str] = Counter()   # by topic: a number not above the last
         self._seq: dict[str, int] = {}
+        self._keys: dict[tuple[object, ...], str] = {}   # (topic, ids given) -> key: formatted once
         self._guarded: list[str] = []
         self._own: dict[str, _Recent] = {}   # key -> hashes of recent own payloads
         self._is_own: dict[str, bool] = {}
@@ -134,7 +135,12 @@ class Node:
     # -- sending ------------------------------------------------------------
     def publish(self, topic: Topic, msg: Message, **ids: int | str) -> None:
         """Fill ``msg.header`` (schema, stamp, source, sequence) and send it."""
-        key = topic.key(self.robot, **{"src": self.src, **ids})
+        names = (topic.name, topic.path, *ids.items())
+        key = self._keys.get(names)
+        if key is None:
+            key = topic.key(self.robot, **{"src": self.src, **ids})
+            if len(self._keys) < MAX_TRACKED_KEYS:
+                self._keys[names] = key
         seq = self._seq.get(key, 0)
         self._seq[key] = seq + 1
         header = msg.header
@@ -162,7 +168,8 @@ class Node:
 
         ``keyexpr`` narrows the subscription (default: every module's key).
         """
-        sequence = _Sequence(self, topic)
+        see = _Sequence(self, topic).see
+        verbatim = self.transport.verbatim
 
         def on_sample(key: str, payload: bytes) -> None:
             try:
@@ -170,15 +177,21 @@ class Node:
             except MalformedMessage as err:
                 self.drop(err.topic, err.reason, key)
                 return
-            problem = self._key_problem(topic, key, msg)
-            if problem:
-                self.drop(topic.name, problem, key)
-                return
-            if self.transport.verbatim(key):
+            header = msg.header
+            sender, target = _key_ids(topic, key)
+            if (sender is not None and sender != header.src) or target is not None:
+                problem = self._key_problem(topic, key, msg)
+                if problem:
+                    self.drop(topic.name, problem, key)
+                    return
+            if verbatim(key):
                 if self._own_key(key) and not self._sent(key, payload):
                     return      # counted by the guard (guard_own)
-                sequence.see(key, msg.header.seq)
-            self._dispatch(handler, msg, key)
+                see(key, header.seq)
+            if self.inline:
+                handler(msg, key)
+            else:
+                self._inbox.put((handler, (msg, key)))
 
         return self.transport.subscribe(keyexpr or topic.keyexpr(self.robot), on_sample)
 
