@@ -119,14 +119,14 @@ class LightField:
                                       self._sim_s(module, p.off_local_ns), module, p.face,
                                       p.emitter))
 
-    def sample(self, module: int, requests: list[pb.SampleRequest]) -> list[pb.PhotoSample]:
-        """Read every requested detector of ``module`` at its instant.
+    def sample(self, module: int, requests: list[pb.SampleRequest]) -> list[tuple[int, int]]:
+        """Read every requested detector of ``module`` at its instant: (request id, counts).
 
         The light of each pulse is added sample by sample on floats, in pulse
         order: the same additions, so the same bits, as numpy's masked ``+=``
         over the batch, without a handful of array calls per pulse.
         """
-        out: list[pb.PhotoSample] = []
+        out: list[tuple[int, int]] = []
         hw = self.hardware[module]
         offset_s, rate = hw.clock_offset_s, 1.0 + hw.clock_drift_ppm * 1e-6
         wanted = [(r.id, r.face, r.detector, r.at_local_ns) for r in requests]
@@ -157,5 +157,5 @@ class LightField:
                 level = np.array(lit_level)
             sd = np.hypot(self.noise.read_sigma, self.noise.relative_sigma * level)
             counts = adc(level + self.rng.normal(0.0, 1.0, level.shape) * sd)
-            out.extend(pb.PhotoSample(id=r[0], counts=c) for r, c in zip(batch, counts.tolist()))
+            out.extend((r[0], c) for r, c in zip(batch, counts.tolist()))
         return out

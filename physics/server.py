@@ -67,7 +67,7 @@ class PhysicsServer:
                 self.motor[seg.module_id] = self.output_target[seg.module_id] = q
         mujoco.mj_forward(self.model, self.data)
         self.light = LightField(scenario, self.model, self.data, self.index, self.hardware)
-        self.photo: dict[int, list[pb.PhotoSample]] = {}
+        self.photo: dict[int, list[tuple[int, int]]] = {}   # module -> (request id, counts)
         self.connectors = ConnectorBank(scenario, self.model, self.data, self.index,
                                         self.light.plates)
         self.ir_rx: dict[int, list[pb.IrMessage]] = {}
@@ -198,11 +198,13 @@ class PhysicsServer:
             motor = q + self.motor[module] - self.output_target[module]
             hw = self.hardware[module]
             sensed = motor + hw.encoder_bias_rad
-            frame.senses.add(
+            part = frame.senses.add(
                 module=module, encoder_counts=int(round(sensed * self.counts_per_rad)),
-                photo=self.photo.pop(module, ()), latches=self.connectors.sense(module),
-                ir_rx=self.ir_rx.pop(module, ()),
+                latches=self.connectors.sense(module), ir_rx=self.ir_rx.pop(module, ()),
                 clock_offset_s=hw.clock_offset_s, clock_rate=1.0 + hw.clock_drift_ppm * 1e-6)
+            add_photo = part.photo.add
+            for sid, counts in self.photo.pop(module, ()):
+                add_photo(id=sid, counts=counts)
         self.node.publish(SENSES, frame)
 
     def _publish_can_tick(self) -> None:

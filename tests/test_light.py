@@ -72,7 +72,7 @@ def test_a_sample_reads_the_pulse_lit_at_its_instant_on_either_clock(server_for)
         pb.SampleRequest(id=1, face=1, detector=best, at_local_ns=local_ns(hw2, 0.0055)),
         pb.SampleRequest(id=2, face=1, detector=best, at_local_ns=local_ns(hw2, 0.0065)),
     ])
-    lit, dark = {r.id: r.counts for r in reads}[1], {r.id: r.counts for r in reads}[2]
+    lit, dark = dict(reads)[1], dict(reads)[2]
     assert lit - dark > 100, "the lit sample sees the pulse, the later one only ambient"
     assert 20 < dark < 200, "ambient light is there, in ADC counts"
-    assert all(0 <= r.counts <= 1023 for r in reads)
+    assert all(0 <= counts <= 1023 for _, counts in reads)
