@@ -165,15 +165,15 @@ class AmbientLight:
         """The smooth part of the ambient level at time(s) ``t`` (counts, zero mean)."""
         t = np.asarray(t, dtype=float)
         arg = 2 * math.pi * t[..., None] / self.drift_periods + self._phases
-        return np.sum(self._amps * np.sin(arg), axis=-1)
+        return (self._amps * np.sin(arg)).sum(axis=-1)   # the method: np.sum's reduction, unwrapped
 
     def level(self, t: np.ndarray | float) -> np.ndarray | float:
         """Ambient level (counts, >= 0) at simulated time(s) ``t`` (s)."""
         t_arr = np.asarray(t, dtype=float)
-        self._extend(float(np.max(t_arr)) if t_arr.size else 0.0)
+        self._extend(float(t_arr.max()) if t_arr.size else 0.0)
         if self._arrays is None:
             self._arrays = (np.asarray(self._times), np.concatenate([[0.0], self._offsets]))
         times, offsets = self._arrays
-        offs = offsets[np.searchsorted(times, t_arr, side="right")]
+        offs = offsets[times.searchsorted(t_arr, side="right")]
         out = np.maximum(self.base + self.drift(t_arr) + offs, 0.0)
         return float(out) if np.ndim(t) == 0 else out

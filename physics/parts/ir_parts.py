@@ -295,4 +295,6 @@ class IrOptics:
 
 def adc(level: np.ndarray | float) -> np.ndarray:
     """10-bit A/D conversion: round to integer counts, saturating at 0 and :data:`ADC_MAX`."""
-    return np.clip(np.rint(np.asarray(level, dtype=float)), 0, ADC_MAX).astype(np.int64)
+    # np.clip's own result, without its Python wrapper (a tenth of the light field's time)
+    return np.minimum(np.maximum(np.rint(np.asarray(level, dtype=float)), 0.0),
+                      float(ADC_MAX)).astype(np.int64)
