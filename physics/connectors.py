@@ -181,6 +181,9 @@ class ConnectorBank:
         Without it nothing but friction holds pressed plates in line before a
         latch engages, and a hard press slides one off the other.
         """
+        if not self.guided and not self._pushed:
+            self._guide_prev.clear()
+            return          # nothing pushed, nothing to push: most steps of a run
         for body in self._pushed:
             self.data.xfrc_applied[body] = 0.0
         self._pushed.clear()
