@@ -133,6 +133,8 @@ class Topic:
         object.__setattr__(self, "_key_pattern",
                            re.compile(rf"{ROOT}/[^/]+/{self.plane.value}/{pattern}"))
         object.__setattr__(self, "_fields_of", {})
+        # Looked up once: an Enum's value is a Python-level lookup, and every receipt asks.
+        object.__setattr__(self, "_max_bytes", MAX_BYTES.get(self.plane.value, MAX_OTHER_BYTES))
 
     def key(self, robot: str, **ids: int | str) -> str:
         """The concrete key, e.g. ``polybot/grow/bus/joint_cmd/1/3`` (from 1 to 3)."""
@@ -559,7 +561,7 @@ def decode(topic: Topic, payload: bytes) -> Message:
 
 
 def _decode(topic: Topic, payload: bytes) -> Message:
-    limit = MAX_BYTES.get(topic.plane.value, MAX_OTHER_BYTES)
+    limit: int = topic._max_bytes    # type: ignore[attr-defined]
     if len(payload) > limit:
         raise MalformedMessage(topic.name, f"oversized payload of {len(payload)} bytes "
                                f"(at most {limit})")
