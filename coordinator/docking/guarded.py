@@ -27,7 +27,7 @@ from bus.proto import polybot_pb2 as pb
 from coordinator import medium_range as mr
 from coordinator.docking.context import DockContext
 from coordinator.docking.medium_range import readings
-from coordinator.docking.motion import Motion, move_face
+from coordinator.docking.motion import Motion, move_face, moved
 from coordinator.docking.phase import PhaseFailed
 from physics.parts.mating import aligned_offset
 
@@ -76,7 +76,7 @@ def settle(ctx: DockContext, timeout_s: float) -> Motion:
     last = {m: ctx.angles[m] for m in modules}
     while ctx.now - still_since < p.settle_s and ctx.now - start < timeout_s:
         yield
-        if any(abs(ctx.angles[m] - last[m]) > p.settled_rad for m in modules):
+        if moved(ctx, last, modules):
             still_since, last = ctx.now, {m: ctx.angles[m] for m in modules}
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable, Generator
+from collections.abc import Callable, Generator, Iterable
 from typing import Any
 
 import numpy as np
@@ -45,6 +45,13 @@ def synchronised_speeds(ctx: DockContext, targets: dict[int, float],
     return {m: max(floor, speed * t / longest) for m, t in travel.items()}
 
 
+def moved(ctx: DockContext, last: dict[int, float], modules: Iterable[int]) -> bool:
+    """Has any of ``modules`` turned more than ``settled_rad`` from its angle in ``last``
+    (a joint missing from ``last`` has)?"""
+    return any(abs(ctx.angles[m] - last.get(m, math.inf)) > ctx.profile.settled_rad
+               for m in modules)
+
+
 def move(ctx: DockContext, targets: dict[int, float], speed: float | None = None,
          tolerance: float | None = None, patience_s: float = 2.0,
          synchronised: bool = False) -> Motion:
@@ -75,7 +82,7 @@ def move(ctx: DockContext, targets: dict[int, float], speed: float | None = None
             continue
         if all(e <= tolerance for e in errors.values()):
             return True
-        if any(abs(ctx.angles[m] - last.get(m, math.inf)) > p.settled_rad for m in live):
+        if moved(ctx, last, live):
             still_since, last = ctx.now, dict(ctx.angles)
         elif ctx.now - still_since >= p.settle_s and ctx.now - start >= travel / speed:
             return all(e <= p.loaded_tolerance_rad for e in errors.values())
