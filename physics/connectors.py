@@ -261,7 +261,9 @@ class ConnectorBank:
             sender = (module, msg.face)
             for other in self._touching(sender):
                 light = placed_intensity(self._placed(sender), self._placed(other))
-                detector = int(np.argmax(light[0]))  # the message rides on emitter 0
+                if not light[0].any():
+                    continue   # a message rides on emitter 0's light: where it lights nothing, unheard
+                detector = int(np.argmax(light[0]))
                 out.setdefault(other[0], []).append(
                     pb.IrMessage(face=other[1], payload=bytes(msg.payload[:4]), detector=detector))
         return out

@@ -60,6 +60,20 @@ def _tilted(directions: np.ndarray, sigma: float, rng: np.random.Generator) -> n
     return out
 
 
+def _seated(nominal: np.ndarray, drawn: np.ndarray) -> np.ndarray:
+    """``drawn`` with each part seated below the surface (x < 0) kept from standing proud of it.
+
+    A part in a bore can sit deeper or shallower, not above the plate: a G3 part
+    drawn 0.1 mm proud lay level with its bolted neighbour's detector and lit
+    nothing. G2's parts sit on the surface's datum (x = 0) with their recess
+    shading given by angle, so their axial draw stands.
+    """
+    out = drawn.copy()
+    below = nominal[:, 0] < 0.0
+    out[below, 0] = np.minimum(drawn[below, 0], 0.0)
+    return out
+
+
 def sample_plate(generation: str, rng: np.random.Generator,
                  spec: VariationSpec | None = None) -> PlateOptics:
     """Draw one physical plate's mounting errors and gains from ``rng`` (caller seeds it).
@@ -78,7 +92,7 @@ def sample_plate(generation: str, rng: np.random.Generator,
         offs = rng.normal(0.0, spec.position_sigma, (n, 3))
         tilted = _tilted(dirs, spec.tilt_sigma, rng)
         gains = np.exp(rng.normal(0.0, spec.gain_sigma, n))
-        parts.append((pos + offs, tilted, gains))
+        parts.append((_seated(pos, pos + offs), tilted, gains))
     (ep, ed, eg), (dp, dd, dg) = parts
     return PlateOptics(lay, g.model, ep, ed, eg, dp, dd, dg)
 

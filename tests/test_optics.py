@@ -278,6 +278,19 @@ def test_variation_is_reproducible_and_seed_dependent() -> None:
     assert np.mean(np.abs(r_var - r_nom)) > 10
 
 
+def test_a_part_seated_below_the_surface_never_stands_proud_of_its_plate() -> None:
+    """G3's parts sit in bores 0.5 mm deep: a large axial draw leaves them flush at most,
+    while G2's parts, on the surface's datum, keep their draws either side."""
+    wide = VariationSpec(position_sigma=0.001)   # 2 sigma is the G3 depth: many would stand proud
+    rng = np.random.default_rng(3)
+    g3 = [sample_plate("G3", rng, wide) for _ in range(20)]
+    xs = np.concatenate([np.r_[p.emitter_positions[:, 0], p.detector_positions[:, 0]] for p in g3])
+    assert (xs <= 0.0).all()
+    assert (xs < -1e-3).any(), "deeper draws stand"
+    g2 = [sample_plate("G2", rng, wide) for _ in range(20)]
+    assert any((p.emitter_positions[:, 0] > 0).any() for p in g2)
+
+
 def _fit_gap(generation: str, readings: np.ndarray, grid: np.ndarray, table: np.ndarray) -> float:
     return float(grid[np.argmin(((table - readings) ** 2).sum(axis=1))])
 
