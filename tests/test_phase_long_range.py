@@ -213,3 +213,24 @@ def test_the_3d_spiral_goes_round_the_ring(rigs) -> None:
     assert isinstance(result, Done) and result.method == pb.METHOD_SPIRAL_SEARCH
     asked = [lateral_of(rig, g) for g in rig.bus.ik_goals()]
     np.testing.assert_allclose(asked, [(0, 0), (0.008, 0), (0, 0.008)], atol=5e-4)
+
+
+
+def test_g2_guarded_close_ends_when_the_face_is_at_the_gap_not_when_the_joints_are(
+        rigs) -> None:
+    """A long chain's joints come within their tolerance while its tip is still short of
+    the goal: the close waits for the model's face (made so here by a wide joint tolerance)."""
+    wide = math.radians(6.0)
+    rig = rigs("g2_grow_arm", profile={**GUARDED, "move_tolerance_rad": wide,
+                                       "guard_arrived_m": 0.001})
+    p = rig.ctx.profile
+    result = run_phase(rig, LongRange())
+
+    assert isinstance(result, Done) and "far pairs' share crossed" in result.why
+    # Where the last move aimed (the model's gap there, centred), reached to within
+    # guard_arrived_m.
+    _, t_t = rig.ctx.poses()
+    aimed = float((invert(t_t) @ rig.bus.ik_goals()[-1])[0, 3]) - float(
+        (invert(t_t) @ planned_goal(rig))[0, 3]) + rig.ctx.gap
+    offset = rig.ctx.model_offset()
+    assert math.hypot(offset[0] - aimed, offset[1], offset[2]) <= p.guard_arrived_m + 1e-4

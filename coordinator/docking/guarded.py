@@ -18,6 +18,7 @@ relative moves of a few centimetres the model makes well.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from functools import lru_cache
 
@@ -80,10 +81,28 @@ def settle(ctx: DockContext, timeout_s: float) -> Motion:
             still_since, last = ctx.now, {m: ctx.angles[m] for m in modules}
 
 
+def until_at_goal(ctx: DockContext, gap: float, timeout_s: float) -> Motion:
+    """Wait until the model's face is within ``guard_arrived_m`` of its goal ``gap`` out on
+    the target's normal (in gap and laterally), or ``timeout_s``: a long chain's joints come
+    within their tolerance while its tip is still centimetres short, and it swings on about
+    the goal for seconds, which the model follows; judged mid-swing, it ends anywhere in the
+    swing (g2_long_range_24 tuning trials 25 and 31 ended 0.5 s after the last move, 31 mm
+    sideways and 52 mm out; waiting 3 s for stillness ended trials 17, 20 and 22 at the
+    bottom of the overshoot, 16-20 mm out; the gap alone, trials 3 and 19 at 37 and 30 mm
+    sideways)."""
+    start = ctx.now
+    while ctx.now - start < timeout_s:
+        offset = ctx.model_offset()
+        if math.hypot(float(offset[0]) - gap, float(offset[1]), float(offset[2])) \
+                <= ctx.profile.guard_arrived_m:
+            return
+        yield
+
+
 def guarded_close(ctx: DockContext, goal: Goal) -> Motion:
     """Step along the normal until the far share crosses ``guard_far_share``; from there on
-    to the approach gap; returns why it ended. Fails when no crossing shows within
-    ``guard_steps`` steps."""
+    to the approach gap, until the model's face gets there; returns why it ended.
+    Fails when no crossing shows within ``guard_steps`` steps."""
     p = ctx.profile
     edge = crossing_gap(ctx.gen, p.guard_far_share)
     previous: tuple[float, float] | None = None            # (model gap, far share)
@@ -96,6 +115,7 @@ def guarded_close(ctx: DockContext, goal: Goal) -> Motion:
         if previous is not None and (previous[1] > p.guard_far_share) != far:
             at = gap + (previous[0] - gap) * (p.guard_far_share - share) / (previous[1] - share)
             yield from to_model_gap(ctx, goal, at - (edge - ctx.gap))
+            yield from until_at_goal(ctx, at - (edge - ctx.gap), p.guard_end_s)
             return f"the far pairs' share crossed {p.guard_far_share:.2f} at model gap " \
                    f"{at * 1e3:.0f} mm"
         previous = (gap, share)

@@ -89,6 +89,13 @@ class DockingProfile:
     guard_settle_s: float = 3.0
     """... each read once the chain is still, or after this (g2_long_range_24 tuning trial 1:
     the tip rang +-40 mm after its joints arrived)."""
+    guard_arrived_m: float = 0.005
+    """The guarded close ends when the model's face is this close to its goal at the
+    approach gap, not when its joints are (:func:`coordinator.docking.guarded.until_at_goal`;
+    g2_long_range_24 tuning trials 25 and 31 ended mid-swing, 3 and 19 with the gap alone
+    30-37 mm sideways) ..."""
+    guard_end_s: float = 3.0
+    """... or after this (the stillness of ``guard_settle_s`` hardly ever came sooner)."""
     via_step_m: float = 0.050
     """... by way of poses on the straight line from where the tip is, this far apart: one
     joint-space move of a long chain swept the tip through the target plate even with its
