@@ -14,11 +14,15 @@ import threading
 from collections import Counter
 from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from bus.node import Node
 from bus.transport import Transport, open_transport
 from bus.errors import TransportError
 from bus.zenoh_config import MODES, TlsFiles, ZenohSettings
+
+if TYPE_CHECKING:
+    from bus.can.routing import RobotBusOnCan
 
 PARENT_POLL_S = 0.5
 ROBOT_BUSES = ("zenoh", "can")
@@ -71,28 +75,35 @@ def open_child_transport(args: argparse.Namespace, robot: str = "", *, lockstep:
                             name=name or "can", clock=clock)
 
 
+def _on_can(transport: Transport) -> RobotBusOnCan | None:
+    """The transport if it puts the robot bus on CAN. Only a process that made one has
+    imported ``bus.can.routing``: the others need not load python-can at exit."""
+    routing = sys.modules.get("bus.can.routing")
+    if routing is not None and isinstance(transport, routing.RobotBusOnCan):
+        return transport
+    return None
+
+
 def write_can_report(transport: Transport, args: argparse.Namespace) -> None:
     """At exit: what this process's CAN controller saw, for the run's summary."""
-    from bus.can.routing import RobotBusOnCan
-
-    if args.can_report is not None and isinstance(transport, RobotBusOnCan):
+    can = _on_can(transport)
+    if args.can_report is not None and can is not None:
         args.can_report.parent.mkdir(parents=True, exist_ok=True)
-        args.can_report.write_text(transport.can.report().to_json())
+        args.can_report.write_text(can.can.report().to_json())
 
 
 def write_bus_report(node: Node, args: argparse.Namespace,
                      extra: Mapping[tuple[str, str], int] | None = None) -> None:
     """At exit: what this process dropped and missed (its CAN controller's drops and
     ``extra``, e.g. what the recorder logged malformed, too)."""
-    from bus.can.routing import RobotBusOnCan
     from bus.report import BusReport
 
     if args.bus_report is None:
         return
-    transport = node.transport
+    can = _on_can(node.transport)
     more = Counter(extra or {})
-    if isinstance(transport, RobotBusOnCan):
-        more.update(transport.can.dropped)
+    if can is not None:
+        more.update(can.can.dropped)
     try:
         BusReport.of(node, more).write(args.bus_report)
     except OSError as err:      # a full disk: say so, the exit status stays the process's
