@@ -236,9 +236,13 @@ class Node:
 
     def subscribe_raw(self, keyexpr: str, handler: SampleCallback) -> Handle:
         """Deliver undecoded samples (the recorder needs the exact bytes)."""
+        if self.inline:     # straight from the transport: no wrapper call per sample
+            return self.transport.subscribe(keyexpr, handler)
         return self.transport.subscribe(keyexpr, lambda k, p: self._dispatch(handler, k, p))
 
     def watch(self, keyexpr: str, handler: TokenCallback) -> Handle:
+        if self.inline:
+            return self.transport.watch_tokens(keyexpr, handler)
         return self.transport.watch_tokens(keyexpr, lambda k, a: self._dispatch(handler, k, a))
 
     def token(self, key: str) -> Handle:

@@ -27,8 +27,8 @@ from pathlib import Path
 
 from google.protobuf.message import Message
 
-from bus.catalogue import (SCHEMA_VERSION, SENSES, SIM_STATUS, TRUTH, Topic, decode,
-                           decode_whole, file_descriptor_set, liveliness_key, topic_of_key)
+from bus.catalogue import (SCHEMA_VERSION, SENSES, SIM_STATUS, TRUTH, Topic, decode_whole,
+                           file_descriptor_set, liveliness_key, topic_of_key)
 from bus.errors import LogError, MalformedMessage, PolybotError
 from bus.log.reader import ChannelInfo, LogInfo, LogReader, open_polybot_log
 from bus.log.scene import SceneDeriver, protobuf_schema
@@ -148,8 +148,11 @@ class McapLog:
         """Why the file could not be written (empty: it could)."""
         return self._writer.error
 
-    def write(self, key: str, payload: bytes) -> Message | None:
+    def write(self, key: str, payload: bytes, decoded: Message | None = None) -> Message | None:
         """Log one message at its header stamp; the decoded message, if it was logged as one.
+
+        ``decoded`` is the payload as :func:`~bus.catalogue.decode_whole` gave it, if the
+        caller has it already (it is not decoded twice).
 
         A message that fails the catalogue's checks is kept as evidence, on its
         key's ``/malformed`` channel (raw bytes, no schema, at the newest stamp
@@ -168,7 +171,7 @@ class McapLog:
         else:
             topic = route.topic
         try:
-            msg = decode_whole(topic, payload)
+            msg = decoded if decoded is not None else decode_whole(topic, payload)
         except MalformedMessage as err:
             with self._lock:
                 self.malformed[(err.topic, err.reason.split(" ", 1)[0])] += 1
@@ -232,21 +235,22 @@ class _Inbox:
     """
 
     def __init__(self, limit: int) -> None:
-        self._items: deque[tuple[str, bytes]] = deque()
+        self._items: deque[tuple[str, bytes, Message | None]] = deque()
         self._ready = threading.Condition()
         self._limit = limit
         self._closed = False
 
-    def put(self, key: str, payload: bytes) -> None:
-        """Queue one sample; waits while the queue is full (the link waits with it)."""
+    def put(self, key: str, payload: bytes, decoded: Message | None) -> None:
+        """Queue one sample (and its message, if decoded); waits while the queue is full
+        (the link waits with it)."""
         with self._ready:
             while len(self._items) >= self._limit and not self._closed:
                 self._ready.wait()
-            self._items.append((key, payload))
+            self._items.append((key, payload, decoded))
             if len(self._items) == BATCH:
                 self._ready.notify_all()
 
-    def take(self) -> list[tuple[str, bytes]]:
+    def take(self) -> list[tuple[str, bytes, Message | None]]:
         """Everything queued, once there is something; empty once closed and drained."""
         with self._ready:
             while not self._items and not self._closed:
@@ -293,18 +297,21 @@ class RecorderRuntime:
 
     def _on_sample(self, key: str, payload: bytes) -> None:
         self.last_message = time.monotonic()
+        msg = None
         if self._on_truth is not None and key == self._truth_key:
             try:
-                self._on_truth(decode(TRUTH, payload).header.stamp_ns)
+                msg = decode_whole(TRUTH, payload)    # handed to the writer with the bytes
             except MalformedMessage:
                 pass                        # the writer keeps it as evidence and counts it
-        self._inbox.put(key, payload)
+            else:
+                self._on_truth(msg.header.stamp_ns)
+        self._inbox.put(key, payload, msg)
 
     def _write_all(self) -> None:
         while batch := self._inbox.take():
-            for key, payload in batch:
+            for key, payload, decoded in batch:
                 try:
-                    msg = self.log.write(key, payload)
+                    msg = self.log.write(key, payload, decoded)
                 except LogError as err:         # once: later ones are counted unwritten
                     log.error("%s: the log ends here", err)
                     self.failed.set()
