@@ -11,7 +11,9 @@ import argparse
 import errno
 import importlib
 import logging
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -412,6 +414,10 @@ def main(argv: list[str] | None = None) -> int:
     given = sys.argv[1:] if argv is None else argv
     args = _parser(given[0] if given else None).parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
+    if threading.current_thread() is threading.main_thread():
+        # Ctrl-C stops every command, as `run`'s own handler stops a run, even one started
+        # with SIGINT ignored (a non-interactive shell's background job inherits that).
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         if args.command == "run":
             return _cmd_run(args)

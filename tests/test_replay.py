@@ -155,3 +155,32 @@ def test_keys_work_in_a_terminal(grow_local_run: Path) -> None:
             proc.wait()
     assert "playing at 1.10x" in err and "paused" in err
     assert proc.returncode == 130
+
+
+def test_ctrl_c_stops_a_replay_started_with_sigint_ignored(grow_local_run: Path) -> None:
+    """A script's background job inherits SIGINT ignored: a looping replay still stops on it."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from tests.conftest import ROOT, polybot_cmd
+
+    ignoring = ("import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+                "os.execv(sys.executable, [sys.executable] + sys.argv[1:])")
+    proc = subprocess.Popen([sys.executable, "-c", ignoring, *polybot_cmd(
+                                "replay", str(grow_local_run), "--loop", "--topics",
+                                "joint_state/1$")[1:]],
+                            cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        assert proc.stdout is not None
+        assert "replay:" in proc.stdout.readline()
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert "interrupted" in err
+    assert proc.returncode == 130
