@@ -215,7 +215,6 @@ def test_the_3d_spiral_goes_round_the_ring(rigs) -> None:
     np.testing.assert_allclose(asked, [(0, 0), (0.008, 0), (0, 0.008)], atol=5e-4)
 
 
-
 def test_g2_guarded_close_ends_when_the_face_is_at_the_gap_not_when_the_joints_are(
         rigs) -> None:
     """A long chain's joints come within their tolerance while its tip is still short of

@@ -114,8 +114,9 @@ def guarded_close(ctx: DockContext, goal: Goal) -> Motion:
         far = share > p.guard_far_share
         if previous is not None and (previous[1] > p.guard_far_share) != far:
             at = gap + (previous[0] - gap) * (p.guard_far_share - share) / (previous[1] - share)
-            yield from to_model_gap(ctx, goal, at - (edge - ctx.gap))
-            yield from until_at_goal(ctx, at - (edge - ctx.gap), p.guard_end_s)
+            aim = at - (edge - ctx.gap)
+            yield from to_model_gap(ctx, goal, aim)
+            yield from until_at_goal(ctx, aim, p.guard_end_s)
             return f"the far pairs' share crossed {p.guard_far_share:.2f} at model gap " \
                    f"{at * 1e3:.0f} mm"
         previous = (gap, share)
