@@ -21,6 +21,8 @@ from bus.transport import open_transport
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"
 TEST_SCENARIOS = Path(__file__).resolve().parent / "scenarios"
+PERFECT = {"encoder_bias_deg": 0, "backlash_deg": 0, "slop_deg": 0, "slop_mm": 0}
+"""A scenario's ``errors`` with the joints perfect (the parts' own variation stays)."""
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 # No test may touch the held-out evaluation trials (physics/trial.py); children inherit this.

@@ -12,8 +12,7 @@ from physics.connectors import ConnectorBank
 from physics.model import build_model
 from physics.parts.ir_model import PlateOptics
 from physics.scenario import parse_scenario
-
-PERFECT = {"encoder_bias_deg": 0, "backlash_deg": 0, "slop_deg": 0, "slop_mm": 0}
+from tests.conftest import PERFECT
 
 
 def _bank(optics_of: dict) -> ConnectorBank:

@@ -17,8 +17,8 @@ from physics.parts.mating import (PlatePose, face_offset, incremental_goal, mate
                                   pose_from_offset)
 from physics.model import build_model
 from physics.scenario import parse_scenario
+from tests.conftest import PERFECT
 
-PERFECT = {"encoder_bias_deg": 0, "backlash_deg": 0, "slop_deg": 0, "slop_mm": 0}
 L2, L3 = 0.060, 0.050
 TOL_T = 1e-4                  # m: 0.1 mm
 TOL_R = math.radians(0.01)    # rad

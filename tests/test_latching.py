@@ -25,8 +25,7 @@ from physics.parts.mating import PlatePose, seated_pose
 from physics.parts.ir_model import PlateOptics, intensity_matrix
 from physics.scenario import parse_scenario
 from physics.server import PhysicsServer
-
-PERFECT = {"encoder_bias_deg": 0, "backlash_deg": 0, "slop_deg": 0, "slop_mm": 0}
+from tests.conftest import PERFECT
 
 
 def press_scenario(generation: str, duration_s: float):

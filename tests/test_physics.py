@@ -19,10 +19,7 @@ from bus.transport import open_transport
 from physics.model import build_model
 from physics.scenario import parse_scenario
 from physics.server import PhysicsServer
-from tests.conftest import local_nodes
-
-
-PERFECT = {"encoder_bias_deg": 0, "backlash_deg": 0, "slop_deg": 0, "slop_mm": 0}
+from tests.conftest import local_nodes, PERFECT
 
 
 def scenario(links: list[str], alphas: list[int] | None = None, planar: bool = False,
