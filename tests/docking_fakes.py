@@ -50,6 +50,7 @@ from physics.parts.ir_model import intensity_matrix, nominal_plate
 from physics.parts.ir_parts import adc
 from physics.parts.mating import mated_pose, nearest_orientation, offset_of, offset_transform
 from physics.scenario import Scenario, load_scenario
+from physics.trial import trial_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 CONTROL_PERIOD_S = 0.02     # the modules' control tick (scenario [time] control_period_ms)
@@ -152,7 +153,9 @@ class FakeModules:
     the pins are home once the face rests there (a closed or passive latch then
     latches); ``sees(offset)`` when the IR gets through; ``ir`` whether sets come at all.
     ``rests``: a closing G2 latch whose legs meet pins pressed into the holes but not home
-    rests on them (reports closing) until they seat, as the real latch does.
+    rests on them (reports closing) until they seat, as the real latch does. ``blocks``:
+    a body in the way; a tick's motion that would put the moving plate where
+    ``blocks(offset)`` is undone, so the joints stall there.
     """
 
     bus: FakeBus
@@ -166,6 +169,7 @@ class FakeModules:
     sees: Callable[[np.ndarray], bool] = lambda offset: True
     ir: bool = True
     rests: bool = False
+    blocks: Callable[[np.ndarray], bool] = lambda offset: False
 
     def __post_init__(self) -> None:
         task = self.world.task
@@ -221,10 +225,13 @@ class FakeModules:
             elif topic is LATCH_COMMAND:
                 self._command_latch((msg.target_module, msg.face), msg.action, now)
         dt = self.bus.clock.period_s
+        before = dict(self.angles)
         for m, target in self.targets.items():
             if m not in self.stuck:
                 step = self.speeds[m] * dt
                 self.angles[m] += max(-step, min(step, target - self.angles[m]))
+        if self.blocks(self.offset()):
+            self.angles = before
         if self._ticks % self.world.state_every_ticks == 0:
             for m in sorted(self.angles):
                 self.bus.inject(JOINT_STATE, pb.JointState(
@@ -333,9 +340,13 @@ def pressed(offset: np.ndarray, within_m: float = 0.002) -> bool:
     return bool(offset[0] <= -0.002 and math.hypot(offset[1], offset[2]) <= within_m)
 
 
-def flashed(scenario: str, **task: object) -> tuple[Scenario, FirmwareConfig]:
-    """A shipped scenario and its coordinator's flash image (``task`` overrides the [task])."""
+def flashed(scenario: str, trial: int | None = None, **task: object
+            ) -> tuple[Scenario, FirmwareConfig]:
+    """A shipped scenario (or its tuning-stream ``trial``: the start's joint jitter and frame
+    draws) and its coordinator's flash image (``task`` overrides the [task])."""
     sc = load_scenario(SCENARIOS / f"{scenario}.toml")
+    if trial is not None:
+        sc = trial_scenario(sc, trial, "tuning")
     if task:
         sc = dataclasses.replace(sc, task=dataclasses.replace(sc.task, **task))
     return sc, module_configs(sc)[0].firmware
@@ -344,16 +355,17 @@ def flashed(scenario: str, **task: object) -> tuple[Scenario, FirmwareConfig]:
 def setup(scenario: str, *, world: Callable[[FirmwareConfig], FirmwareConfig] | None = None,
           declared: Callable[[FirmwareConfig], FirmwareConfig] | None = None,
           profile: dict[str, object] | None = None, task: dict[str, object] | None = None,
-          script: bool = False, **modules: object) -> Rig:
+          script: bool = False, trial: int | None = None, **modules: object) -> Rig:
     """The fakes and a DockContext for a shipped scenario, built as the coordinator role does.
 
     ``declared`` changes the flash image itself (the robot and the fake modules alike);
     ``world`` turns it into the fake modules' robot alone (e.g. a target frame off its
     declared pose); ``profile`` overrides docking-profile constants (shorter waits for
     speed; the context and its IR link read the one profile); ``script``: the whole :class:`~coordinator.docking.Dock` (its ``ctx`` is
-    the rig's); ``modules`` are :class:`FakeModules` options.
+    the rig's); ``trial``: start where that tuning-stream trial starts (:func:`flashed`);
+    ``modules`` are :class:`FakeModules` options.
     """
-    sc, config = flashed(scenario, **(task or {}))
+    sc, config = flashed(scenario, trial, **(task or {}))
     if declared:
         config = declared(config)
     clock = FakeClock(sc.time.control_period_ms / 1000)

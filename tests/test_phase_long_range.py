@@ -69,12 +69,13 @@ def test_g2_closes_in_by_the_ir_where_the_model_is_wrong_along_the_normal(rigs, 
 
 
 def test_a_joint_that_stops_short_fails_the_phase_with_its_figure(rigs) -> None:
-    rig = rigs("g2_grow_arm", stuck={3})
-    start = rig.modules.angles[3]
+    # Six joints for the 6-D goal: the others cannot make up for a stuck one.
+    rig = rigs("g3_two_nodes_3d", stuck={2}, profile={"settle_s": 0.5})
+    start = rig.modules.angles[2]
     result = run_phase(rig, LongRange())
 
     assert isinstance(result, Failed) and result.reason == pb.REASON_JOINTS_STALLED
-    aimed = [c.angle_rad for c in rig.bus.sent(JOINT_COMMAND) if c.target_module == 3][-1]
+    aimed = [c.angle_rad for c in rig.bus.sent(JOINT_COMMAND) if c.target_module == 2][-1]
     assert result.value == pytest.approx(math.degrees(abs(aimed - start)), abs=0.05)
     assert result.value > 2.0                       # beyond a loaded joint's sag
     assert result.limit == pytest.approx(math.degrees(rig.ctx.profile.move_tolerance_rad))
@@ -233,3 +234,50 @@ def test_g2_guarded_close_ends_when_the_face_is_at_the_gap_not_when_the_joints_a
         (invert(t_t) @ planned_goal(rig))[0, 3]) + rig.ctx.gap
     offset = rig.ctx.model_offset()
     assert math.hypot(offset[0] - aimed, offset[1], offset[2]) <= p.guard_arrived_m + 1e-4
+
+
+def test_a_move_that_stalls_on_the_target_modules_side_backs_out_and_goes_straight(
+        rigs) -> None:
+    # Tuning trial 25's start: the one joint-space move passes 4 mm behind the target
+    # plate's plane, 50 mm beside it, where the real one caught the target module's side.
+    width = rigs("g3_two_nodes_3d").ctx.sheet.width
+    rig = rigs("g3_two_nodes_3d", trial=25, profile={"settle_s": 0.5},
+               blocks=lambda o: o[0] < 0.0 and math.hypot(o[1], o[2]) < 1.5 * width)
+    start = dict(rig.modules.angles)
+    result = run_phase(rig, LongRange())
+
+    assert result == Done(pb.METHOD_INVERSE_KINEMATICS, "each face sees the other")
+    first, *vias = rig.bus.ik_goals()
+    np.testing.assert_allclose(first, planned_goal(rig), atol=1e-6)
+    # Back to the start's angles, then via poses on the straight line to the same goal.
+    mover = set(rig.ctx.model.mover.module_ids)
+    sent = [c for c in rig.bus.sent(JOINT_COMMAND) if c.target_module in mover]
+    moved = next(i for i, c in enumerate(sent) if abs(c.angle_rad - start[c.target_module]) > 0.01)
+    back = {c.target_module for c in sent[moved:]
+            if c.angle_rad == pytest.approx(start[c.target_module], abs=1e-6)}
+    assert back == mover
+    assert len(vias) > 1
+    np.testing.assert_allclose(vias[-1], first, atol=1e-6)
+    assert rig.modules.offset()[0] == pytest.approx(rig.ctx.gap, abs=5e-4)
+
+
+def test_a_joint_stalled_again_on_the_straight_line_fails_the_phase(rigs) -> None:
+    rig = rigs("g3_two_nodes_3d", trial=25, profile={"settle_s": 0.5},
+               # a body beside the goal, in the way of the straight line too
+               blocks=lambda o: o[0] < 0.035 and math.hypot(o[1], o[2]) > 0.010)
+    result = run_phase(rig, LongRange())
+
+    assert isinstance(result, Failed) and result.reason == pb.REASON_JOINTS_STALLED
+
+
+def test_a_planar_arm_with_a_stuck_joint_gets_there_on_the_straight_line(rigs) -> None:
+    # Seven joints for a planar goal: after the one move stalls, each via pose's IK starts
+    # from the sensed angles, stuck joint included, and the others make up for it.
+    rig = rigs("g2_grow_arm", stuck={3}, profile={"settle_s": 0.5})
+    start = rig.modules.angles[3]
+    result = run_phase(rig, LongRange())
+
+    assert isinstance(result, Done)
+    assert rig.modules.angles[3] == start
+    assert rig.modules.offset()[0] == pytest.approx(rig.ctx.gap, abs=2e-3)
+    assert math.hypot(*rig.modules.offset()[1:3]) < 2e-3

@@ -6,6 +6,8 @@ joints commanded there. The two faces get their emitter slots first. It ends
 when each face sees the other; if they do not, goals on rings around the
 first one (a spiral search), until they do. A goal the moving chain cannot
 reach (:mod:`coordinator.kinematics.feasibility`) fails before anything moves.
+A move that stalls on its way goes back and tries the straight line (beyond
+the paper, :func:`unstick`).
 """
 
 from __future__ import annotations
@@ -44,25 +46,37 @@ def guarded(ctx: DockContext) -> bool:
     return p.standoff_m > 0.0 and len(ctx.model.mover.module_ids) >= p.guard_min_joints
 
 
-def approach(ctx: DockContext, goal: np.ndarray, patience_s: float = 2.0) -> Motion:
+def approach(ctx: DockContext, goal: np.ndarray, patience_s: float = 2.0,
+             by_vias: bool = False) -> Motion:
     """To ``goal``, or (with a standoff) to the goal backed off by it, along the straight
-    line from where the tip is (via poses); the guarded close goes on from there. True when
-    the last move arrived. Beyond the paper (III-A moves straight to the goal): a long
-    chain's tip sweeps a wide path in one long joint-space move, and it ran through the
-    target plate."""
+    line from where the tip is (via poses) when guarded or ``by_vias``; the guarded close
+    goes on from there. True when the last move arrived. Beyond the paper (III-A moves
+    straight to the goal): a long chain's tip sweeps a wide path in one long joint-space
+    move, and it ran through the target plate."""
     p = ctx.profile
-    if not guarded(ctx):
+    if not guarded(ctx) and not by_vias:
         return (yield from move_face(ctx, goal, patience_s=patience_s,
                                      required=False, same_branch=False))
-    start, standoff = ctx.poses()[0], plan(ctx, (0.0, 0.0), p.standoff_m)
-    vias = max(1, math.ceil(float(np.linalg.norm(standoff[:3, 3] - start[:3, 3])) / p.via_step_m))
+    start = ctx.poses()[0]
+    end = plan(ctx, (0.0, 0.0), p.standoff_m) if guarded(ctx) else goal
+    vias = max(1, math.ceil(float(np.linalg.norm(end[:3, 3] - start[:3, 3])) / p.via_step_m))
     reached = False
     for i in range(1, vias + 1):
-        reached = yield from move_face(ctx, interpolate_pose(start, standoff, i / vias),
+        reached = yield from move_face(ctx, interpolate_pose(start, end, i / vias),
                                        patience_s=patience_s,
                                        tolerance=p.via_tolerance_rad if i < vias else None,
                                        required=False, synchronised=True, aim_past_lag=False)
     return reached
+
+
+def unstick(ctx: DockContext, start: dict[int, float], goal: np.ndarray) -> Motion:
+    """The one move stalled on its way: back to where it started, then to ``goal`` by via
+    poses on the straight line; a stall again fails the phase. Beyond the paper: a sweep
+    that passes beside the target plate can catch the target module's side
+    (g3_two_nodes_3d tuning trial 25: 5 mm behind its plane, 49 mm beside it, stalled)."""
+    if not ((yield from move(ctx, start, patience_s=10.0))
+            and (yield from approach(ctx, goal, patience_s=10.0, by_vias=True))):
+        raise PhaseFailed(*ctx.waiting)
 
 
 def check_reach(ctx: DockContext, goal: np.ndarray) -> feasibility.Verdict:
@@ -122,8 +136,11 @@ class LongRange(Phase):
         if verdict.alternative is not None:    # the branch clear of the robot, then the goal
             yield from move(ctx, dict(zip(ctx.model.mover.module_ids, verdict.alternative)),
                             patience_s=10.0)
+        start = dict(zip(ctx.model.mover.module_ids, ctx.theta(ctx.model.mover)))
         if not (yield from approach(ctx, goal, patience_s=10.0)):
-            raise PhaseFailed(*ctx.waiting)
+            if guarded(ctx) or ctx.waiting[0] != pb.REASON_JOINTS_STALLED:
+                raise PhaseFailed(*ctx.waiting)
+            yield from unstick(ctx, start, goal)
         further, why = 0.0, "each face sees the other"
         seen = yield from look(ctx)
         if seen and guarded(ctx):
