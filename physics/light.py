@@ -13,7 +13,8 @@ own part errors; MuJoCo ray casts decide occlusion by other geometry.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from bisect import bisect_left
+from dataclasses import replace
 
 import mujoco
 import numpy as np
@@ -32,13 +33,8 @@ RANGE_M = 0.25          # plates farther apart than this see nothing of each oth
 _PLATE, _AMBIENT, _NOISE = 0x0917, 0xA4B1, 0x0150
 
 
-@dataclass(frozen=True)
-class _Pulse:
-    on_s: float
-    off_s: float
-    module: int
-    face: int
-    emitter: int
+# A pulse in sim time: (on_s, off_s, module, face, emitter); a tuple, made by the thousand.
+_Pulse = tuple[float, float, int, int, int]
 
 
 class LightField:
@@ -64,9 +60,10 @@ class LightField:
         self._placed_now: dict[tuple[int, int], PlacedPlate] = {}
         self._plate_body = {key: int(model.site_bodyid[sid]) for key, sid in index.plate_sites.items()}
 
-    def _sim_s(self, module: int, local_ns: int) -> float:
+    def _clock(self, module: int) -> tuple[float, float]:
+        """The module's true clock: sim time is ``(local_s - offset_s) / rate``."""
         hw = self.hardware[module]
-        return (local_ns * 1e-9 - hw.clock_offset_s) / (1.0 + hw.clock_drift_ppm * 1e-6)
+        return hw.clock_offset_s, 1.0 + hw.clock_drift_ppm * 1e-6
 
     def _placed(self, key: tuple[int, int]) -> PlacedPlate:
         """The plate's parts in the world this tick (the poses hold for the whole tick)."""
@@ -109,15 +106,17 @@ class LightField:
         """Forget the last tick's plate poses and pulses that ended before ``start_s``."""
         self._matrices.clear()
         self._placed_now.clear()
-        self.pulses = [p for p in self.pulses if p.off_s > start_s]
+        self.pulses = [p for p in self.pulses if p[1] > start_s]
 
     def add_pulses(self, module: int, pulses: list[pb.EmitterPulse]) -> None:
+        offset_s, rate = self._clock(module)
+        add = self.pulses.append
         for p in pulses:
-            if p.face > 1 or p.emitter > 3 or p.off_local_ns <= p.on_local_ns:
+            face, emitter, on, off = p.face, p.emitter, p.on_local_ns, p.off_local_ns
+            if face > 1 or emitter > 3 or off <= on:
                 continue
-            self.pulses.append(_Pulse(self._sim_s(module, p.on_local_ns),
-                                      self._sim_s(module, p.off_local_ns), module, p.face,
-                                      p.emitter))
+            add(((on * 1e-9 - offset_s) / rate, (off * 1e-9 - offset_s) / rate,
+                 module, face, emitter))
 
     def sample(self, module: int, requests: list[pb.SampleRequest]) -> list[tuple[int, int]]:
         """Read every requested detector of ``module`` at its instant: (request id, counts).
@@ -127,8 +126,7 @@ class LightField:
         over the batch, without a handful of array calls per pulse.
         """
         out: list[tuple[int, int]] = []
-        hw = self.hardware[module]
-        offset_s, rate = hw.clock_offset_s, 1.0 + hw.clock_drift_ppm * 1e-6
+        offset_s, rate = self._clock(module)
         wanted = [(r.id, r.face, r.detector, r.at_local_ns) for r in requests]
         for face in (0, 1):
             receiving = (module, face)
@@ -136,23 +134,26 @@ class LightField:
             batch = [r for r in wanted if r[1] == face and r[2] < n_det]
             if not batch:
                 continue
-            times = [(r[3] * 1e-9 - offset_s) / rate for r in batch]   # as _sim_s
+            times = [(r[3] * 1e-9 - offset_s) / rate for r in batch]
             level = np.asarray(self.ambient[receiving].level(np.array(times)),
                                dtype=float).reshape(-1)
             first, last = min(times), max(times)
+            in_order = all(a <= b for a, b in zip(times, times[1:]))
             lit_level: list[float] | None = None
-            for p in self.pulses:
+            for on_s, off_s, emitting, face_e, emitter in self.pulses:
                 # Dark at every sample, or lit on this module's own plates: it adds nothing.
-                if p.off_s <= first or p.on_s > last or p.module == module:
+                if off_s <= first or on_s > last or emitting == module:
                     continue
-                on_s, off_s, row = p.on_s, p.off_s, None
-                for i, t in enumerate(times):
-                    if on_s <= t < off_s:
-                        if row is None:
-                            row = self.matrix((p.module, p.face), receiving)[p.emitter].tolist()
-                            if lit_level is None:
-                                lit_level = level.tolist()
-                        lit_level[i] += row[batch[i][2]]
+                # The samples inside [on_s, off_s): a slice of times in order, else a scan.
+                lit = (range(bisect_left(times, on_s), bisect_left(times, off_s)) if in_order
+                       else [i for i, t in enumerate(times) if on_s <= t < off_s])
+                if not lit:
+                    continue
+                row = self.matrix((emitting, face_e), receiving)[emitter].tolist()
+                if lit_level is None:
+                    lit_level = level.tolist()
+                for i in lit:
+                    lit_level[i] += row[batch[i][2]]
             if lit_level is not None:
                 level = np.array(lit_level)
             sd = np.hypot(self.noise.read_sigma, self.noise.relative_sigma * level)
