@@ -66,6 +66,9 @@ class PhysicsServer:
                 self.data.ctrl[self.index.actuator[seg.module_id]] = q
                 self.motor[seg.module_id] = self.output_target[seg.module_id] = q
         mujoco.mj_forward(self.model, self.data)
+        # Per module, read each tick: its joint's qpos index, encoder bias and true clock.
+        self._wires = {m: (self.index.joint_qpos[m], hw.encoder_bias_rad, hw.clock_offset_s,
+                           1.0 + hw.clock_drift_ppm * 1e-6) for m, hw in self.hardware.items()}
         self.light = LightField(scenario, self.model, self.data, self.index, self.hardware)
         self.photo: dict[int, list[tuple[int, int]]] = {}   # module -> (request id, counts)
         self.connectors = ConnectorBank(scenario, self.model, self.data, self.index,
@@ -177,34 +180,44 @@ class PhysicsServer:
     def _publish_truth(self) -> None:
         msg = pb.Truth()
         quat = np.zeros(4)
+        site_xpos, site_xmat = self.data.site_xpos.tolist(), self.data.site_xmat
+        add_plate = msg.plates.add
         for (module, face), sid in sorted(self.index.plate_sites.items()):
-            pos = self.data.site_xpos[sid]
-            mujoco.mju_mat2Quat(quat, self.data.site_xmat[sid])
-            msg.plates.add(module_id=module, face=face, px=pos[0], py=pos[1], pz=pos[2],
-                           qw=quat[0], qx=quat[1], qy=quat[2], qz=quat[3])
+            px, py, pz = site_xpos[sid]
+            mujoco.mju_mat2Quat(quat, site_xmat[sid])
+            qw, qx, qy, qz = quat.tolist()
+            add_plate(module_id=module, face=face, px=px, py=py, pz=pz, qw=qw, qx=qx, qy=qy,
+                      qz=qz)
+        qpos, qvel = self.data.qpos.tolist(), self.data.qvel.tolist()
+        force = self.data.actuator_force.tolist()
+        index = self.index
+        add_joint = msg.joints.add
         for module in sorted(self.expected):
-            msg.joints.add(module_id=module,
-                           angle_rad=self.data.qpos[self.index.joint_qpos[module]],
-                           velocity_rad_s=self.data.qvel[self.index.joint_dof[module]],
-                           torque_nm=self.data.actuator_force[self.index.actuator[module]])
+            add_joint(module_id=module, angle_rad=qpos[index.joint_qpos[module]],
+                      velocity_rad_s=qvel[index.joint_dof[module]],
+                      torque_nm=force[index.actuator[module]])
         msg.connections.extend(self.connectors.connections())
         self.node.publish(TRUTH, msg)
 
     def _publish_senses(self) -> None:
         """Every live module's wires in one frame (one message a tick, not one a module)."""
         frame = pb.SenseFrame(tick=self.tick, period_ns=self.period_ns)
+        qpos = self.data.qpos.tolist()
+        add_sense, latches, counts_per_rad = frame.senses.add, self.connectors.sense, \
+            self.counts_per_rad
         for module in sorted(self.live):
-            q = self.data.qpos[self.index.joint_qpos[module]]
-            motor = q + self.motor[module] - self.output_target[module]
-            hw = self.hardware[module]
-            sensed = motor + hw.encoder_bias_rad
-            part = frame.senses.add(
-                module=module, encoder_counts=int(round(sensed * self.counts_per_rad)),
-                latches=self.connectors.sense(module), ir_rx=self.ir_rx.pop(module, ()),
-                clock_offset_s=hw.clock_offset_s, clock_rate=1.0 + hw.clock_drift_ppm * 1e-6)
-            add_photo = part.photo.add
-            for sid, counts in self.photo.pop(module, ()):
-                add_photo(id=sid, counts=counts)
+            qi, bias, offset_s, rate = self._wires[module]
+            motor = qpos[qi] + self.motor[module] - self.output_target[module]
+            sensed = motor + bias
+            part = add_sense(
+                module=module, encoder_counts=int(round(sensed * counts_per_rad)),
+                latches=latches(module), ir_rx=self.ir_rx.pop(module, ()),
+                clock_offset_s=offset_s, clock_rate=rate)
+            photo = self.photo.pop(module, None)
+            if photo:
+                add_photo = part.photo.add
+                for sid, counts in photo:
+                    add_photo(id=sid, counts=counts)
         self.node.publish(SENSES, frame)
 
     def _publish_can_tick(self) -> None:
@@ -363,9 +376,13 @@ class PhysicsServer:
                     time.sleep(delay)
             with self._cond:
                 self._apply_drives()
-            for _ in range(self.substeps):
+            if self.connectors.guided:
+                for _ in range(self.substeps):
+                    self.connectors.guide(self.model.opt.timestep)
+                    mujoco.mj_step(self.model, self.data)
+            else:   # nothing to guide at any substep: clear last tick's push, step in one call
                 self.connectors.guide(self.model.opt.timestep)
-                mujoco.mj_step(self.model, self.data)
+                mujoco.mj_step(self.model, self.data, self.substeps)
             self.connectors.step(self.tick * self.period_ns / 1e9)
             self.tick += 1
             self.node.stamp_ns = self.tick * self.period_ns
