@@ -55,6 +55,8 @@ class RobotBusPort:
         """
         future: list[tuple[int, int, int, Topic, Message]] = []
         with self._lock:
+            if not self._pending:
+                return []       # most ticks of most modules: nothing came
             if self.lockstep:
                 ready = [p for p in self._pending if p[0] < now_ns]
                 future = [p for p in self._pending if p[0] > now_ns + FUTURE_NS]

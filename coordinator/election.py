@@ -46,6 +46,11 @@ class Elector:
         if module in self.configured:
             self._changes.append((module, alive))
 
+    @property
+    def pending(self) -> bool:
+        """Whether liveliness changes wait for the next :meth:`tick`."""
+        return bool(self._changes)
+
     def tick(self) -> Election | None:
         """Apply liveliness changes; return the new term if the coordinator went away."""
         for module, alive in self._changes:

@@ -57,14 +57,13 @@ class LatchDriver:
         self.opening[msg.face] = msg.action == pb.LATCH_ACTION_OPEN
 
     def tick(self, now: float, hw: LatchHardware) -> None:
-        states = {}
-        for face in (0, 1):
-            reading = hw.read(face)
-            hot = reading.temperature_c >= OVERHEAT_C
-            hw.drive(face, SMA_CURRENT_A if self.opening[face] and not hot else 0.0)
-            states[face] = (classify(reading, self.opening[face]), reading)
         due = now - self._last_report >= REPORT_PERIOD_S
-        for face, (state, reading) in states.items():
+        for face in (0, 1):     # driving sends nothing: each face's report can follow its drive
+            reading = hw.read(face)
+            opening = self.opening[face]
+            hot = reading.temperature_c >= OVERHEAT_C
+            hw.drive(face, SMA_CURRENT_A if opening and not hot else 0.0)
+            state = classify(reading, opening)
             if due or self._reported.get(face) != state:
                 self.port.send(LATCH_REPORT, pb.LatchReport(
                     face=face, state=state, engaged=reading.engaged,

@@ -91,9 +91,9 @@ class ModuleRuntime:
                     self._take_role(self.elector.term)
             elif topic is SLOT_ASSIGN or topic is SLOT_SYNC:
                 self.ir.handle(topic, msg, self.port.rx_local_ns(msg))
-        before = set(self.elector.live)
+        before = set(self.elector.live) if self.elector.pending else None
         new_term = self.elector.tick()
-        for module in sorted(before ^ self.elector.live):
+        for module in sorted(before ^ self.elector.live) if before is not None else ():
             self.node.publish(LIVELINESS_SEEN, pb.LivelinessChange(
                 module_id=module, alive=module in self.elector.live), src=self.module_id)
         if new_term is not None:

@@ -39,19 +39,19 @@ class LocalHub:
         self._subs: dict[int, tuple[str, SampleCallback, object]] = {}   # expr, callback, deaf to
         self._watchers: dict[int, tuple[str, TokenCallback]] = {}
         self._tokens: dict[str, int] = {}
-        self._route_cache: dict[str, list[tuple[SampleCallback, object]]] = {}
+        # (key, sender) -> the callbacks a publication reaches; cleared when subscriptions change
+        self._route_cache: dict[tuple[str, object], list[SampleCallback]] = {}
         self._post = DeliveryFifo().post
 
     # -- delivery ---------------------------------------------------------
     def publish(self, key: str, payload: bytes, sender: object = None) -> None:
         """Deliver to every matching subscription but those deaf to ``sender``."""
         with self._lock:
-            routes = self._route_cache.get(key)
-            if routes is None:
-                routes = [(cb, deaf) for expr, cb, deaf in self._subs.values()
-                          if keyexpr_matches(expr, key)]
-                self._route_cache[key] = routes
-        targets = [cb for cb, deaf in routes if deaf is None or deaf is not sender]
+            targets = self._route_cache.get((key, sender))
+            if targets is None:
+                targets = [cb for expr, cb, deaf in self._subs.values()
+                           if keyexpr_matches(expr, key) and (deaf is None or deaf is not sender)]
+                self._route_cache[(key, sender)] = targets
 
         def deliver() -> None:
             for callback in targets:
