@@ -8,11 +8,15 @@ the motor drive back.
 
 from __future__ import annotations
 
+from operator import attrgetter
+
 from bus.catalogue import DRIVE
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
 from modules.hardware import (Clock, FaceLink, IrHardware, Joint, LatchHardware, LatchReading,
                               SegmentHardware)
+
+_PHOTO_FIELDS = attrgetter("id", "counts")    # one C call a reading, not two attribute loads
 
 
 class EmulatedClock(Clock):
@@ -110,7 +114,7 @@ class EmulatedSegment(SegmentHardware):
         self.clock.offset_s, self.clock.rate = sense.clock_offset_s, sense.clock_rate
         self.clock.sim_s = frame.header.stamp_ns / 1e9
         self.joint.counts = sense.encoder_counts
-        self.ir.returned = [(p.id, p.counts) for p in sense.photo]
+        self.ir.returned = list(map(_PHOTO_FIELDS, sense.photo))
         for ls in sense.latches:
             if ls.face <= 1:
                 self.latches.readings[ls.face] = LatchReading(ls.position, ls.temperature_c,
@@ -130,10 +134,15 @@ class EmulatedSegment(SegmentHardware):
                          torque_limit_nm=j.torque_limit_nm, ir_tx=self.link.outgoing,
                          bus_frames=bus_frames)
         add_pulse, add_sample = drive.pulses.add, drive.samples.add
+        # Field by field, not add(**fields): a quarter cheaper, the same bytes.
         for face, emitter, on, off in self.ir.pulses:
-            add_pulse(face=face, emitter=emitter, on_local_ns=on, off_local_ns=off)
+            pulse = add_pulse()
+            pulse.face, pulse.emitter = face, emitter
+            pulse.on_local_ns, pulse.off_local_ns = on, off
         for sid, face, detector, at in self.ir.requests:
-            add_sample(id=sid, face=face, detector=detector, at_local_ns=at)
+            request = add_sample()
+            request.id, request.face = sid, face
+            request.detector, request.at_local_ns = detector, at
         for face, current in sorted(self.latches.currents.items()):
             if current:
                 drive.latches.add(face=face, sma_current_a=current)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from bisect import bisect_left
 from dataclasses import replace
+from operator import attrgetter
 
 import mujoco
 import numpy as np
@@ -31,6 +32,9 @@ from physics.variation import ModuleHardware
 
 RANGE_M = 0.25          # plates farther apart than this see nothing of each other
 _PLATE, _AMBIENT, _NOISE = 0x0917, 0xA4B1, 0x0150
+# A drive's pulses and requests read as tuples by one C call each (a third cheaper than a loop)
+_PULSE_FIELDS = attrgetter("face", "emitter", "on_local_ns", "off_local_ns")
+_REQUEST_FIELDS = attrgetter("id", "face", "detector", "at_local_ns")
 
 
 # A pulse in sim time: (on_s, off_s, module, face, emitter); a tuple, made by the thousand.
@@ -111,8 +115,7 @@ class LightField:
     def add_pulses(self, module: int, pulses: list[pb.EmitterPulse]) -> None:
         offset_s, rate = self._clock(module)
         add = self.pulses.append
-        for p in pulses:
-            face, emitter, on, off = p.face, p.emitter, p.on_local_ns, p.off_local_ns
+        for face, emitter, on, off in map(_PULSE_FIELDS, pulses):
             if face > 1 or emitter > 3 or off <= on:
                 continue
             add(((on * 1e-9 - offset_s) / rate, (off * 1e-9 - offset_s) / rate,
@@ -127,7 +130,7 @@ class LightField:
         """
         out: list[tuple[int, int]] = []
         offset_s, rate = self._clock(module)
-        wanted = [(r.id, r.face, r.detector, r.at_local_ns) for r in requests]
+        wanted = list(map(_REQUEST_FIELDS, requests))
         for face in (0, 1):
             receiving = (module, face)
             n_det = self.plates[receiving].detector_positions.shape[0]

@@ -216,8 +216,9 @@ class PhysicsServer:
             photo = self.photo.pop(module, None)
             if photo:
                 add_photo = part.photo.add
-                for sid, counts in photo:
-                    add_photo(id=sid, counts=counts)
+                for sid, counts in photo:   # set field by field: a third cheaper than add(**)
+                    reading = add_photo()
+                    reading.id, reading.counts = sid, counts
         self.node.publish(SENSES, frame)
 
     def _publish_can_tick(self) -> None:
