@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from operator import attrgetter
 
 from google.protobuf.message import Message
 
@@ -25,6 +26,23 @@ from modules.latch_driver import LatchDriver
 from bus.port import RobotBusPort
 
 log = logging.getLogger("polybot.module")
+
+_MODULE_OF_PART = attrgetter("module")
+_last_frame: tuple[pb.SenseFrame, dict[int, int]] | None = None
+
+
+def _parts_by_module(frame: pb.SenseFrame) -> dict[int, int]:
+    """Where each module's first part sits in ``frame``; worked out once per frame object
+    (the ``local`` hub hands one decoded frame to every module of the run)."""
+    global _last_frame
+    last = _last_frame
+    if last is not None and last[0] is frame:
+        return last[1]
+    index: dict[int, int] = {}
+    for i, module in enumerate(map(_MODULE_OF_PART, frame.senses)):
+        index.setdefault(module, i)
+    _last_frame = (frame, index)
+    return index
 
 
 class ModuleRuntime:
@@ -67,14 +85,15 @@ class ModuleRuntime:
     def _on_senses(self, frame: pb.SenseFrame, key: str) -> None:
         """A tick: run it if the frame has this module's wires (it has not while the physics
         server does not count this module live)."""
-        for sense in frame.senses:
-            if sense.module == self.module_id:
-                problem = check_part(SENSES, sense)
-                if problem:
-                    self.node.drop(SENSES.name, problem, key)
-                    return
-                self._tick(frame, sense)
-                return
+        at = _parts_by_module(frame).get(self.module_id)
+        if at is None:
+            return
+        sense = frame.senses[at]
+        problem = check_part(SENSES, sense)
+        if problem:
+            self.node.drop(SENSES.name, problem, key)
+            return
+        self._tick(frame, sense)
 
     def _tick(self, frame: pb.SenseFrame, sense: pb.Sense) -> None:
         self.node.stamp_ns = frame.header.stamp_ns
