@@ -74,6 +74,7 @@ class PhysicsServer:
         self.connectors = ConnectorBank(scenario, self.model, self.data, self.index,
                                         self.light.plates)
         self.ir_rx: dict[int, list[pb.IrMessage]] = {}
+        self._limits: dict[int, float] = {}    # actuator -> the torque limit last written
 
         self.expected = set(scenario.module_ids)
         self.expect_recorder = expect_recorder
@@ -252,6 +253,8 @@ class PhysicsServer:
         self._apply_light()
         self._apply_faces()
         source = self.drives if self.mode == "lockstep" else self.last_drive
+        ctrl, forcerange = self.data.ctrl, self.model.actuator_forcerange
+        limits = self._limits
         for module in sorted(source):
             drive = source[module]
             act = self.index.actuator[module]
@@ -261,9 +264,11 @@ class PhysicsServer:
             out = self.output_target[module]
             out = min(max(out, motor - half), motor + half)
             self.motor[module], self.output_target[module] = motor, out
-            self.data.ctrl[act] = out
+            ctrl[act] = out
             limit = min(drive.torque_limit_nm, torque_max)
-            self.model.actuator_forcerange[act] = (-limit, limit)
+            if limits.get(act) != limit:    # written only when it changes: most ticks it does not
+                forcerange[act] = (-limit, limit)
+                limits[act] = limit
 
     # -- the loop -------------------------------------------------------------
     def _wait(self, done: Callable[[], bool], timeout_s: float, timeout_error: Callable[[], str],
