@@ -90,6 +90,7 @@ class ConnectorBank:
                 Connector(self.generation, rng, self.capture, self.latches[a], self.latches[b]),
                 body_geoms(model, plate_body(a)), body_geoms(model, plate_body(b))))
         self._sent: dict[Plate, tuple[float, float, float, bool]] = {}
+        self._raw: dict[Plate, tuple[float, float, float, bool]] = {}   # unrounded, last read
         # Latched chains' first plates, held on their frames' pins until their
         # latch opens; a released plate never re-mounts (the frame has no latch).
         self.mounts: dict[Plate, int] = {}
@@ -229,12 +230,16 @@ class ConnectorBank:
         """
         out = []
         for face in (0, 1):
-            latch = self.latches[(module, face)]
-            reading = (round(float(latch.position), 4), round(float(latch.wire.temperature_c), 2),
-                       self.currents[(module, face)], bool(latch.engaged))
-            if self._sent.get((module, face)) == reading:
+            plate = (module, face)
+            latch = self.latches[plate]
+            raw = (latch.position, latch.wire.temperature_c, self.currents[plate], latch.engaged)
+            if self._raw.get(plate) == raw:
+                continue    # the same sensors as last time: the same reading, already sent
+            self._raw[plate] = raw
+            reading = (round(float(raw[0]), 4), round(float(raw[1]), 2), raw[2], bool(raw[3]))
+            if self._sent.get(plate) == reading:
                 continue
-            self._sent[(module, face)] = reading
+            self._sent[plate] = reading
             out.append(pb.LatchSense(face=face, position=reading[0], temperature_c=reading[1],
                                      current_a=reading[2], engaged=reading[3]))
         return out
