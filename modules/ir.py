@@ -65,6 +65,9 @@ class IrDriver:
         self._exchanges: dict[tuple[int, int, int], _Exchange] = {}
         self.sets_sent = 0
         self.overlaps = 0
+        # (the owners it was read from, my_slots, the slots in order): read once per schedule
+        self._schedule: tuple[dict[int, tuple[int, int]], dict[int, int],
+                              list[tuple[int, tuple[int, int]]]] | None = None
 
     # -- schedule -----------------------------------------------------------
     @property
@@ -92,6 +95,7 @@ class IrDriver:
             self.epoch, self.n_slots, self.slot_ns = msg.epoch, msg.n_slots, msg.slot_us * 1000
             self.owners = {s: o for s, o in self.owners.items() if o != (msg.target_module, msg.face)}
             self.owners[msg.slot] = (msg.target_module, msg.face)
+            self._schedule = None
         elif topic is SLOT_SYNC and self.cycle_ns:
             problem = fence_problem(msg, self.epoch, self.leader)
             if problem:
@@ -111,12 +115,14 @@ class IrDriver:
     # -- each tick ----------------------------------------------------------
     def plan(self, start_ns: int, end_ns: int, hw: IrHardware) -> None:
         """Schedule the pulses and samples of local window [start, end) on ``hw``."""
-        mine = self.my_slots
+        cached = self._schedule
+        if cached is None or cached[0] is not self.owners:
+            cached = self._schedule = (self.owners, self.my_slots, sorted(self.owners.items()))
+        _, mine, schedule = cached
         if not self.cycle_ns or not mine:
             return          # no slot of its own: this module neither emits nor samples
         sub = self.slot_ns // EMITTERS
         dark = int(sub * DARK_FRACTION)
-        schedule = sorted(self.owners.items())
         first = math.floor((start_ns - self.phase0_ns) / self.cycle_ns)
         last = math.floor((end_ns - self.phase0_ns) / self.cycle_ns)
         for cycle in range(first, last + 1):
