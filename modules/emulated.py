@@ -130,11 +130,15 @@ class EmulatedSegment(SegmentHardware):
         j = self.joint
         frames = self.node.transport.frames_sent()
         bus_frames, self._frames_counted = frames - self._frames_counted, frames
-        drive = pb.Drive(tick=self.tick, setpoint_rad=j.setpoint_rad,
-                         torque_limit_nm=j.torque_limit_nm, ir_tx=self.link.outgoing,
-                         bus_frames=bus_frames)
+        # Field by field, repeated fields only when they have items: the same bytes as
+        # Drive(**fields) and add(**fields), at a fraction of upb's cost for keywords.
+        drive = pb.Drive()
+        drive.tick, drive.setpoint_rad, drive.torque_limit_nm = (
+            self.tick, j.setpoint_rad, j.torque_limit_nm)
+        drive.bus_frames = bus_frames
+        if self.link.outgoing:
+            drive.ir_tx.extend(self.link.outgoing)
         add_pulse, add_sample = drive.pulses.add, drive.samples.add
-        # Field by field, not add(**fields): a quarter cheaper, the same bytes.
         for face, emitter, on, off in self.ir.pulses:
             pulse = add_pulse()
             pulse.face, pulse.emitter = face, emitter

@@ -210,10 +210,17 @@ class PhysicsServer:
             qi, bias, offset_s, rate = self._wires[module]
             motor = qpos[qi] + self.motor[module] - self.output_target[module]
             sensed = motor + bias
-            part = add_sense(
-                module=module, encoder_counts=int(round(sensed * counts_per_rad)),
-                latches=latches(module), ir_rx=self.ir_rx.pop(module, ()),
-                clock_offset_s=offset_s, clock_rate=rate)
+            # Field by field, repeated fields only when they have items: upb's add(**fields)
+            # costs several times that (the same bytes).
+            part = add_sense()
+            part.module, part.encoder_counts = module, int(round(sensed * counts_per_rad))
+            part.clock_offset_s, part.clock_rate = offset_s, rate
+            changed = latches(module)
+            if changed:
+                part.latches.extend(changed)
+            heard = self.ir_rx.pop(module, None)
+            if heard:
+                part.ir_rx.extend(heard)
             photo = self.photo.pop(module, None)
             if photo:
                 add_photo = part.photo.add
