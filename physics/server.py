@@ -183,20 +183,22 @@ class PhysicsServer:
         quat = np.zeros(4)
         site_xpos, site_xmat = self.data.site_xpos.tolist(), self.data.site_xmat
         add_plate = msg.plates.add
+        # Field by field (upb's add(**fields) costs twice that): the same bytes.
         for (module, face), sid in sorted(self.index.plate_sites.items()):
-            px, py, pz = site_xpos[sid]
+            plate = add_plate()
+            plate.module_id, plate.face = module, face
+            plate.px, plate.py, plate.pz = site_xpos[sid]
             mujoco.mju_mat2Quat(quat, site_xmat[sid])
-            qw, qx, qy, qz = quat.tolist()
-            add_plate(module_id=module, face=face, px=px, py=py, pz=pz, qw=qw, qx=qx, qy=qy,
-                      qz=qz)
+            plate.qw, plate.qx, plate.qy, plate.qz = quat.tolist()
         qpos, qvel = self.data.qpos.tolist(), self.data.qvel.tolist()
         force = self.data.actuator_force.tolist()
         index = self.index
         add_joint = msg.joints.add
         for module in sorted(self.expected):
-            add_joint(module_id=module, angle_rad=qpos[index.joint_qpos[module]],
-                      velocity_rad_s=qvel[index.joint_dof[module]],
-                      torque_nm=force[index.actuator[module]])
+            joint = add_joint()
+            joint.module_id, joint.angle_rad = module, qpos[index.joint_qpos[module]]
+            joint.velocity_rad_s = qvel[index.joint_dof[module]]
+            joint.torque_nm = force[index.actuator[module]]
         msg.connections.extend(self.connectors.connections())
         self.node.publish(TRUTH, msg)
 
