@@ -197,6 +197,8 @@ class IrDriver:
         overlap = self._light_in_the_dark(ex)
         self.overlaps += overlap
         self.sets_sent += 1
-        self.port.send(IR_SAMPLES, pb.IrSampleSet(
-            face=ex.face, slot=ex.slot, cycle=ex.cycle % 16, n_detectors=self.detectors,
-            values=values, overlap=overlap), module=self.module_id)
+        sample_set = pb.IrSampleSet()   # field by field: upb's keywords cost more, same bytes
+        sample_set.face, sample_set.slot, sample_set.cycle = ex.face, ex.slot, ex.cycle % 16
+        sample_set.n_detectors, sample_set.overlap = self.detectors, overlap
+        sample_set.values.extend(values)
+        self.port.send(IR_SAMPLES, sample_set, module=self.module_id)
