@@ -322,39 +322,47 @@ class TestBackToBack:
         assert wait_for(lambda: watcher.alive() == set())
         assert watcher.seen(f"{p}/live/a", False) and watcher.seen(f"{p}/live/b", False)
 
-    def test_publish_from_inside_a_callback_keeps_causal_order(self, make):
-        # On zenoh the first transport is the router; as in a run, every participant is a
-        # client of it (the causal-order rule of docs/architecture.md is about clients).
+    def test_what_was_sent_before_a_message_reaches_others_before_its_replies(self, make):
+        # The lockstep's causal-order rule (docs/architecture.md): a module publishes its
+        # robot-bus messages, then its Drive; the physics server answers the Drive with
+        # the next tick. Whatever the module sent before the Drive must reach a third
+        # participant before that answer does. On zenoh the first transport is the router
+        # and every participant a client of it, as in a run. (A reply can overtake the
+        # very message it answers at a third party: the router hands one sample to its
+        # subscribers one link at a time, and the rule does not need that.)
         make()
         sender, responder, observer_host = make(), make(), make()
         p = prefix()
-        ping, pong = f"{p}/ping", f"{p}/pong"
+        data, drive, tick = f"{p}/data", f"{p}/drive", f"{p}/tick"
         heard = Inbox()
 
-        def reply(key: str, payload: bytes) -> None:
+        def answer(key: str, payload: bytes) -> None:
             heard(key, payload)
             if payload != PROBE:
-                responder.publish(pong, b"re:" + payload)
+                responder.publish(tick, b"tick:" + payload)
 
-        # The responder subscribes before the observer, so that on the local
-        # backend its callback runs first for each ping: the reply must still
-        # reach the observer after the ping.
-        responder.subscribe(ping, reply)
+        # The responder subscribes before the observer, so that on the local backend
+        # its callback runs first for each drive: its answer must still reach the
+        # observer after the data sent before that drive.
+        responder.subscribe(drive, answer)
         observed = Inbox()
-        observer_host.subscribe(f"{p}/*", observed)
-        settle(sender, ping, heard, observed)
-        settle(responder, pong, observed)
+        observer_host.subscribe(data, observed)
+        observer_host.subscribe(tick, observed)
+        settle(sender, drive, heard)
+        settle(sender, data, observed)
+        settle(responder, tick, observed)
 
-        pings = [f"ping{i}".encode() for i in range(10)]
-        for payload in pings:
-            sender.publish(ping, payload)
-        assert wait_for(lambda: len(observed.items) >= 2 * len(pings))
+        rounds = [f"{i}".encode() for i in range(10)]
+        for payload in rounds:
+            sender.publish(data, b"data:" + payload)
+            sender.publish(drive, payload)
+        assert wait_for(lambda: len(observed.items) >= 2 * len(rounds))
 
         seen = observed.payloads
-        assert sorted(seen) == sorted(pings + [b"re:" + x for x in pings])
-        for payload in pings:
-            assert seen.index(payload) < seen.index(b"re:" + payload), seen
-        assert [x for x in seen if x.startswith(b"ping")] == pings
+        assert sorted(seen) == sorted([b"data:" + x for x in rounds] + [b"tick:" + x for x in rounds])
+        for payload in rounds:
+            assert seen.index(b"data:" + payload) < seen.index(b"tick:" + payload), seen
+        assert [x for x in seen if x.startswith(b"data:")] == [b"data:" + x for x in rounds]
 
     def test_close_twice_is_harmless(self, make):
         hub = make()  # stays open (on zenoh: the router the others connect to)
