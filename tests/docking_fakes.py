@@ -169,7 +169,7 @@ class FakeModules:
     sees: Callable[[np.ndarray], bool] = lambda offset: True
     ir: bool = True
     rests: bool = False
-    blocks: Callable[[np.ndarray], bool] = lambda offset: False
+    blocks: Callable[[np.ndarray], bool] | None = None
 
     def __post_init__(self) -> None:
         task = self.world.task
@@ -225,12 +225,12 @@ class FakeModules:
             elif topic is LATCH_COMMAND:
                 self._command_latch((msg.target_module, msg.face), msg.action, now)
         dt = self.bus.clock.period_s
-        before = dict(self.angles)
+        before = dict(self.angles) if self.blocks is not None else None
         for m, target in self.targets.items():
             if m not in self.stuck:
                 step = self.speeds[m] * dt
                 self.angles[m] += max(-step, min(step, target - self.angles[m]))
-        if self.blocks(self.offset()):
+        if before is not None and self.blocks(self.offset()):
             self.angles = before
         if self._ticks % self.world.state_every_ticks == 0:
             for m in sorted(self.angles):
