@@ -18,9 +18,10 @@ import time
 from pathlib import Path
 
 from bus.errors import DiskError, PolybotError, RunError
+from deploy.cli_output import out_dir, print_result
 from deploy.progress import Progress
 from physics.parts.datasheet import DATASHEETS
-from physics.trial import STREAMS, check_stream
+from physics.trial import STREAMS
 
 TRANSPORTS = ("local", "zenoh", "can")
 EVAL_TRANSPORTS = ("local", "zenoh")
@@ -33,27 +34,6 @@ DEBUG_COMMANDS = ("replay", "view", "rerun", "diff")   # deploy/debug/<name>.py:
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, status 2, like every bad input
         self.exit(2, f"{self.prog}: error: {message}; see `{self.prog} --help`\n")
-
-
-def out_dir(path: Path, flag: str = "--out") -> Path:
-    """Make ``path`` a folder polybot can write into, or raise the one-line error."""
-    if path.exists() and not path.is_dir():
-        raise PolybotError(f"{flag} {path}: is a file, not a folder; pass a folder to write into")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        probe = path / ".polybot-write-test"
-        probe.touch()
-        probe.unlink()
-    except OSError as err:
-        raise PolybotError(f"{flag} {path}: cannot write there ({err.strerror or err}); "
-                           "pass a folder you can write, e.g. --out runs/mine") from None
-    return path
-
-
-def _num(value: float, digits: int = 1) -> str:
-    """A figure for a table: no "-0.0"."""
-    text = f"{value:.{digits}f}"
-    return text[1:] if text.startswith("-") and float(text) == 0 else text
 
 
 OWN_COMMANDS = ("run", "ir-curve", "eval", "paper", "render", "inspect")
@@ -194,7 +174,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                            manifest=manifest, banner=banner, can=can,
                            can_modules=_module_list(args.can_modules),
                            wall_epoch=args.wall_epoch)
-    _print_result(result.summary)
+    print_result(result.summary)
     extra = ""
     if result.summary.get("phases"):
         from deploy.render import plot_run, plot_track, read_run
@@ -235,132 +215,6 @@ def _can_settings(args: argparse.Namespace):
                                "--can-interface (e.g. virtual or emulated)")
         return None
     return settings_from_args(args)
-
-
-def _print_result(s: dict) -> None:
-    print(f"{'module':>6}  {'commanded':>9}  {'reached':>8}  {'error':>6}")
-    for j in s["joints"]:
-        print(f"{j['module_id']:>6}  {_num(j['commanded_deg'], 2):>8}°  "
-              f"{_num(j['final_deg'], 2):>7}°  {_num(j['error_deg'], 2):>5}°")
-    if s.get("phases"):
-        print(f"{'phase':<13} {'method':<19} {'start':>7} {'end':>7}  end error (ground truth)")
-        for ph in s["phases"]:
-            e = ph.get("end_error") or {}
-            err = (f"lateral {_num(e['lateral_mm'])} mm, gap {_num(e['gap_mm'])} mm, roll "
-                   f"{_num(e['roll_deg'])}°, pitch {_num(e['pitch_deg'])}°, "
-                   f"yaw {_num(e['yaw_deg'])}°" if e else "-")
-            if ph.get("released_mm") is not None:
-                err = f"released plate {_num(ph['released_mm'])} mm from where it was held"
-            elif e and ph["name"] in ("short_range", "latch"):
-                err += f"; pins {ph['pins']}" + (", latched" if ph["held"] else "")
-            end = f"{ph['end_s']:.2f}" if ph.get("end_s") is not None else "-"
-            failed = f"  FAILED: {ph['failure']}" if ph.get("failure") else ""
-            print(f"{ph['name']:<13} {ph['method']:<19} {ph['start_s']:>7.2f} {end:>7}  {err}"
-                  + failed)
-    if s.get("checks"):
-        print("checks (ground truth; bounds in physics/bounds.py):")
-        for c in s["checks"]:
-            print(f"  {'ok  ' if c['ok'] else 'FAIL'} {c['name']:<13} {c['detail']}")
-    if s.get("can"):
-        c = s["can"]
-        print(f"CAN {c['interface']} at {c['bitrate']} bit/s: {c['frames']} frames, "
-              f"{c['frames_per_s']:.0f} frames/s, bus load {100 * c['load']['mean']:.1f} % mean, "
-              f"{100 * c['load']['peak_100ms']:.1f} % peak (100 ms); {c['error_frames']} error "
-              f"frames" + (f", bus-off: {', '.join(c['bus_off'])}" if c["bus_off"] else ""))
-    verdict = "SUCCESS" if s["success"] else f"FAILED: {s['failure']}"
-    print(f"{verdict} | sim {s['sim_time_s']:.2f} s in {s['wall_time_s']:.2f} s wall "
-          f"({s['real_time_factor']:.1f}x real time), mission {s['mission']['state']}")
-
-
-def _cmd_eval(args: argparse.Namespace) -> int:
-    import os
-
-    from deploy.evaluation import evaluate, wilson
-    from physics.scenario import load_scenario
-
-    scenario = load_scenario(args.scenario)       # bad input stops here, before any trial
-    check_stream(args.stream)
-    jobs = args.jobs if args.jobs is not None else os.cpu_count() or 1
-    if args.trials < 1 or jobs < 1:
-        raise PolybotError(f"--trials {args.trials} --jobs {jobs}: both must be at least 1; "
-                           "pass e.g. --trials 20 --jobs 2")
-    if args.cluster == "ray":
-        from deploy.cluster import require_ray
-
-        require_ray()                                      # a missing Ray is bad input: exit 2 now
-    elif args.address is not None:
-        raise PolybotError("--address is for --cluster ray; leave it out")
-    out = out_dir(args.out or
-                  Path("runs") / f"eval-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}")
-    print(f"polybot eval: {scenario.name}, {args.trials} trials of the {args.stream} stream "
-          f"over {args.transport}, {jobs} at once{' on Ray' if args.cluster == 'ray' else ''}, "
-          f"seed {scenario.seed}", file=sys.stderr)
-    ok = [0]
-
-    def on_result(summary: dict, done: int, total: int) -> None:
-        ok[0] += bool(summary["success"])
-        lo, hi = wilson(ok[0], done)
-        what = "success" if summary["success"] else f"failed: {summary['failure']}"
-        bar = "#" * round(20 * done / total) + "." * (20 - round(20 * done / total))
-        print(f"[{bar}] trial {done:>4}/{total} (#{summary['trial']}, seed {summary['seed']}): "
-              f"{what} | "
-              f"{ok[0]}/{done} succeeded ({100 * ok[0] / done:.1f} %, 95 % CI "
-              f"{100 * lo:.0f}-{100 * hi:.0f} %)", file=sys.stderr, flush=True)
-
-    result = evaluate(args.scenario, args.trials, args.transport, jobs, out, args.record,
-                      on_result, args.stream, args.cluster, args.address)
-    o = result["overall"]
-    print(f"{'phase':<13} {'success':>9} {'95% CI':>13}  end error median / p90 (ground truth)")
-    for name, ph in result["phases"].items():
-        e = ph.get("end_error") or {}
-        err = (f"lateral {_num(e['lateral_mm']['median'])} / {_num(e['lateral_mm']['p90'])} mm, "
-               f"gap {_num(e['gap_mm']['median'])} / {_num(e['gap_mm']['p90'])} mm"
-               if e and name != "release" else "-")
-        if name == "release" and ph.get("released_mm"):
-            r = ph["released_mm"]
-            err = f"released plate {_num(r['median'])} / {_num(r['p10'])} mm away (median / p10)"
-        rate = f"{ph['successes']}/{ph['trials']}"
-        print(f"{name:<13} {rate:>9} {100 * ph['ci95'][0]:>5.0f}-{100 * ph['ci95'][1]:>3.0f} %  {err}")
-    print(f"overall: {o['successes']}/{o['trials']} succeeded ({100 * (o['rate'] or 0):.1f} %, "
-          f"95 % CI {100 * o['ci95'][0]:.0f}-{100 * o['ci95'][1]:.0f} %); "
-          f"{result['trials_per_minute']:.1f} trials a minute")
-    for reason, n in result["failures"]["by_reason"].items():
-        print(f"  {n} x {reason}")
-    if result["failures"]["by_check"]:
-        print("failed trials by the first check they failed: " + ", ".join(
-            f"{n} {name}" for name, n in result["failures"]["by_check"].items()))
-    print(f"eval folder: {out}  (eval.json, end_error.png, failures.png, trials/)")
-    return 0
-
-
-def _cmd_paper(args: argparse.Namespace) -> int:
-    import os
-
-    from deploy.paper import reproduce, table_rows, write_table
-
-    from deploy.paper import check_readme
-
-    check_stream(args.stream)
-    trials, seeds = (1, 4) if args.quick else (args.trials, args.seeds)
-    sizes = (4, 8, 16) if args.quick else (4, 8, 12, 16, 24, 32, 48)
-    jobs = args.jobs if args.jobs is not None else os.cpu_count() or 1
-    if trials < 1 or seeds < 1 or jobs < 1:
-        raise PolybotError("--trials, --seeds and --jobs must be at least 1")
-    if args.readme is not None:
-        check_readme(args.readme)                 # before the long run, not after it
-    out_dir(args.out)
-    command = "polybot paper" + (" --quick" if args.quick else
-                                 f" --trials {trials} --seeds {seeds}")
-    if args.stream != "evaluation":
-        command += f" --stream {args.stream}"
-    result = reproduce(trials, sizes, seeds, jobs, args.out, args.stream,
-                       say=lambda text: print(text, file=sys.stderr, flush=True))
-    path = write_table(result, args.out, command, args.readme)
-    for what, paper, ours, _ in table_rows(result, command):
-        print(f"- {what}: {ours}  (paper: {paper})")
-    print(f"table: {path}" + (f"; README updated: {args.readme}" if args.readme else "")
-          + f"; {result['wall_time_s']:.0f} s")
-    return 0
 
 
 def _cmd_render(args: argparse.Namespace) -> int:
@@ -423,12 +277,12 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_run(args)
         if args.command == "ir-curve":
             return _cmd_ir_curve(args)
-        if args.command == "eval":
-            return _cmd_eval(args)
+        if args.command in ("eval", "paper"):
+            from deploy import trials_cli
+
+            return trials_cli.cmd_eval(args) if args.command == "eval" else trials_cli.cmd_paper(args)
         if args.command == "render":
             return _cmd_render(args)
-        if args.command == "paper":
-            return _cmd_paper(args)
         if args.command == "can":
             from deploy.can_cli import run_can_command
 

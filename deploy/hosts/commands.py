@@ -59,7 +59,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
 
     import socket
 
-    from deploy.cli import out_dir
+    from deploy.cli_output import out_dir
 
     listen = parse_endpoint(args.listen, "--listen")
     name = args.name or socket.gethostname().split(".")[0].lower()
@@ -80,7 +80,7 @@ def cmd_certs(args: argparse.Namespace) -> int:
         raise PolybotError(f"{args.hosts}: no [security] certs folder; add it or pass --out DIR")
     if args.days < 1:
         raise PolybotError(f"--days {args.days}: certificates must be valid at least a day")
-    from deploy.cli import out_dir
+    from deploy.cli_output import out_dir
 
     out = out_dir(out)
     hosts = {}
@@ -125,7 +125,7 @@ def cmd_by_hand(args: argparse.Namespace) -> int:
     if spec is None:
         raise PolybotError(f"--id {module_id}: the scenario has no module {module_id} "
                            f"(its modules: {', '.join(map(str, scenario.module_ids))})")
-    from deploy.cli import out_dir
+    from deploy.cli_output import out_dir
 
     out = out_dir(args.out) if args.out else Path(tempfile.mkdtemp(prefix=f"polybot-{spec.name}-"))
     for name, text in spec.files.items():
