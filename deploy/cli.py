@@ -280,7 +280,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.command in ("eval", "paper"):
             from deploy import trials_cli
 
-            return trials_cli.cmd_eval(args) if args.command == "eval" else trials_cli.cmd_paper(args)
+            run_trials = trials_cli.cmd_eval if args.command == "eval" else trials_cli.cmd_paper
+            return run_trials(args)
         if args.command == "render":
             return _cmd_render(args)
         if args.command == "can":

@@ -1,4 +1,4 @@
-"""What the ``polybot`` commands print and where they write: the run folder, figures, a run's result."""
+"""What the ``polybot`` commands print and where they write: the run folder, a run's result."""
 
 from __future__ import annotations
 

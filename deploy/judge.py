@@ -55,7 +55,7 @@ class Check:
 class DockState:
     """The truth about two faces at one moment: their end error and their connection."""
 
-    error: dict[str, float] | None     # deploy.supervisor.end_error, None: a face not in truth
+    error: dict[str, float] | None     # deploy.truth_figures.end_error, None: a face not in truth
     held: bool = False                 # a latch is engaged
     pins: int = pb.PINS_APART          # PinsState
 

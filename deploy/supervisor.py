@@ -14,8 +14,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
 from bus.catalogue import (ELECTION, FACE_CONTACT, JOINT_COMMAND, MISSION, PHASE, SIM_CONTROL,
                            SIM_STATUS, TOPOLOGY, TRUTH, Topic, liveliness_key)
 from bus.flash import DOCKING_KINDS
@@ -24,14 +22,11 @@ from bus.proto import polybot_pb2 as pb
 from bus.reasons import PHASES as PHASE_NAMES
 from bus.reasons import describe, describe_wait, reason_name
 from coordinator.topology import Contact, Topology
-from deploy import judge
+from deploy import judge, truth_figures
 from deploy.face_track import FaceTrack
 from deploy.judge import Check, DockState
 from deploy.progress import Progress
 from deploy.terms import TermBook
-from physics.model import frame_pose
-from physics.parts.geometry import matrix_from_quat
-from physics.parts.mating import PlatePose, face_offset, mated_pose, mating_error
 from physics.plates import bolted_pairs
 from physics.scenario import Scenario
 
@@ -178,69 +173,18 @@ class Supervisor:
                 last["reason"] = reason_name(msg.reason)
                 last["failure"] = describe(msg.reason, msg.value, msg.limit)
 
-    def end_error(self, truth: pb.Truth) -> dict[str, float] | None:
-        """The moving face's offset from its mated pose on the target face (brief, section 8)."""
-        task = self.scenario.task
-        poses = {(p.module_id, p.face): p for p in truth.plates}
-        moving_face, target_face = task.docking_faces
-        if moving_face not in poses or target_face not in poses:
-            return None
-
-        def pose(p: pb.PlatePose) -> PlatePose:
-            return PlatePose.of((p.px, p.py, p.pz), matrix_from_quat((p.qw, p.qx, p.qy, p.qz)))
-
-        moving, target = pose(poses[moving_face]), pose(poses[target_face])
-        e = mating_error(target, moving)
-        k = e.orientation
-        off = face_offset(moving.transform(), mated_pose(target.transform(), k))
-        roll, pitch, yaw = (abs(math.degrees(v)) for v in off[3:])
-        return {"translation_mm": round(float(math.hypot(e.gap_m, e.lateral_m)) * 1000, 3),
-                "lateral_mm": round(e.lateral_m * 1000, 3), "gap_mm": round(e.gap_m * 1000, 3),
-                "roll_deg": round(math.degrees(abs(e.roll_rad)), 3),
-                "pitch_deg": round(pitch, 3), "yaw_deg": round(yaw, 3), "orientation": k}
-
-    def dock_state(self, truth: pb.Truth) -> DockState:
-        """The docking faces in ``truth``: their end error and the connection between them."""
-        faces = set(self.scenario.task.docking_faces)
-        conn = next((c for c in truth.connections
-                     if {(c.module_a, c.face_a), (c.module_b, c.face_b)} == faces), None)
-        if conn is None:
-            return DockState(self.end_error(truth))
-        return DockState(self.end_error(truth), bool(conn.held), int(conn.pins))
-
-    def released_mm(self, truth: pb.Truth) -> float | None:
-        """How far the released plate ended from where it was held: its peer or its frame."""
-        task = self.scenario.task
-        if task.release is None:
-            return None
-        poses = {(p.module_id, p.face): p for p in truth.plates}
-        dock = task.docking_faces
-        if task.release in dock:
-            a, b = (poses.get(f) for f in dock)
-            if a is None or b is None:
-                return None
-            held_at = np.array([b.px, b.py, b.pz])
-        else:
-            a = poses.get(task.release)
-            chain = next((c for c in self.scenario.chains
-                          if c.segments[0].module_id == task.release[0]), None)
-            if a is None or chain is None:
-                return None
-            held_at = frame_pose(chain)[0]
-        return round(float(np.linalg.norm(np.array([a.px, a.py, a.pz]) - held_at)) * 1000, 2)
-
     def _on_truth(self, msg: pb.Truth, key: str) -> None:
         self.last_truth = msg
         stamp = msg.header.stamp_ns / 1e9
         for i, phase in enumerate(self.phases):
             if phase["end_s"] is not None and phase["end_error"] is None and stamp >= phase["end_s"]:
-                state = self.dock_state(msg)
+                state = truth_figures.dock_state(self.scenario, msg)
                 self.phase_states[i] = state
                 phase["end_error"] = state.error
                 phase["held"] = state.held
                 phase["pins"] = judge.PINS_NAMES.get(state.pins, str(state.pins))
                 if phase["name"] == "release":
-                    phase["released_mm"] = self.released_mm(msg)
+                    phase["released_mm"] = truth_figures.released_mm(self.scenario, msg)
         # Truth is the physics server's heartbeat: everything the robot sent
         # before it has reached this supervisor (one router, FIFO links), so
         # any stop request it caused is already out. Say so.
@@ -337,14 +281,16 @@ class Supervisor:
         if "latch" in task.phases and latch is not None and "latch" in ran:
             at_end = self.phase_states.get(latch, DockState(None))
             checks.append(judge.check_docked("latch", at_end, "at the end of latch"))
+        scenario = self.scenario
         if "latch" in task.phases and not undock:
-            checks.append(judge.check_docked("docked", self.dock_state(truth),
+            checks.append(judge.check_docked("docked", truth_figures.dock_state(scenario, truth),
                                              "at the end of the run"))
         if task.release is not None and "release" in task.phases:
-            checks.append(judge.check_released(task.release, self.released_mm(truth),
-                                               self._still_connected(task.release)))
-        mounts = {(c.segments[0].module_id, 0): self._mounted((c.segments[0].module_id, 0))
-                  for c in self.scenario.chains if c.mount == "latched"}
+            checks.append(judge.check_released(
+                task.release, truth_figures.released_mm(scenario, truth),
+                truth_figures.still_connected(scenario, truth, task.release)))
+        firsts = [(c.segments[0].module_id, 0) for c in scenario.chains if c.mount == "latched"]
+        mounts = {plate: truth_figures.mounted(truth, plate) for plate in firsts}
         if mounts:
             checks.append(judge.check_mounts(mounts, task.release))
         checks.append(judge.check_topology(self.topology_fields()))
@@ -365,23 +311,6 @@ class Supervisor:
             return Check("phases", False, f"the coordinator never ran {', '.join(missing)}",
                          figures, bound)
         return Check("phases", True, "every phase of the task reached its goal", figures, bound)
-
-    def _mounted(self, plate: tuple[int, int]) -> bool:
-        assert self.last_truth is not None
-        return any(c.held and not c.module_b and (c.module_a, c.face_a) == plate
-                   for c in self.last_truth.connections)
-
-    def _still_connected(self, plate: tuple[int, int]) -> bool:
-        """Whether the released plate is still connected to its peer (or its frame) in truth."""
-        assert self.last_truth is not None
-        dock = set(self.scenario.task.docking_faces)
-        for c in self.last_truth.connections:
-            a, b = (c.module_a, c.face_a), (c.module_b, c.face_b)
-            if plate in dock and {a, b} == dock:
-                return True
-            if plate not in dock and a == plate:
-                return True
-        return False
 
     def coordinator_fields(self) -> dict[str, Any]:
         """Who coordinated, as the robot announced it (brief, section 8)."""

@@ -16,7 +16,7 @@ from physics.parts.datasheet import datasheet
 
 @dataclass(frozen=True)
 class PoseBound:
-    """Upper bounds on the components of an end error (``deploy.supervisor.end_error``)."""
+    """Upper bounds on the components of an end error (``deploy.truth_figures.end_error``)."""
 
     lateral_mm: float
     roll_deg: float
