@@ -43,10 +43,10 @@ MODULES = 7
 def _mix() -> list[tuple[object, object, dict[str, int]]]:
     """One tick's kinds of message, as (topic, message, key ids)."""
     drive = pb.Drive(tick=1, setpoint_rad=0.3, torque_limit_nm=1.5,
-                     pulses=[pb.EmitterPulse(face=1, emitter=e, on_local_ns=1, off_local_ns=2)
-                             for e in range(4)],
-                     samples=[pb.SampleRequest(id=i, face=1, detector=i % 2, at_local_ns=3)
-                              for i in range(8)])
+                     pulse_face=[1] * 4, pulse_emitter=list(range(4)),
+                     pulse_on_local_ns=[1] * 4, pulse_off_local_ns=[2] * 4,
+                     sample_id=list(range(8)), sample_face=[1] * 8,
+                     sample_detector=[i % 2 for i in range(8)], sample_at_local_ns=[3] * 8)
     truth = pb.Truth()
     for m in range(1, MODULES + 1):
         for face in (0, 1):

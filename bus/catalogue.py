@@ -195,6 +195,20 @@ def _at_most(**limits: int) -> Validator:
     return check
 
 
+def _same_lengths(*groups: tuple[str, ...]) -> Validator:
+    """Packed arrays read entry by entry together (entry i of each is one pulse, one
+    request, one reading): each group's arrays the same length."""
+    def check(msg: Message) -> str | None:
+        for names in groups:
+            lengths = [len(getattr(msg, name)) for name in names]
+            if min(lengths) != max(lengths):
+                return ("inconsistent arrays: " +
+                        ", ".join(f"{n} {k}" for n, k in zip(names, lengths)))
+        return None
+
+    return check
+
+
 def _all(*checks: Validator) -> Validator:
     def check(msg: Message) -> str | None:
         for c in checks:
@@ -475,10 +489,14 @@ TOPOLOGY = Topic(
     )),
 )
 SENSES = Topic("senses", Plane.HW, "senses", pb.SenseFrame, _senses_sane, parts="senses",
-               validate_part=_sense_clock_finite)
+               validate_part=_all(_sense_clock_finite,
+                                  _same_lengths(("photo_id", "photo_counts"))))
 DRIVE = Topic(
     "drive", Plane.HW, "{module}/drive", pb.Drive,
-    _all(_finite("setpoint_rad", "torque_limit_nm"), _torque_non_negative), sender="module",
+    _all(_finite("setpoint_rad", "torque_limit_nm"), _torque_non_negative,
+         _same_lengths(("pulse_face", "pulse_emitter", "pulse_on_local_ns", "pulse_off_local_ns"),
+                       ("sample_id", "sample_face", "sample_detector", "sample_at_local_ns"))),
+    sender="module",
 )
 SIM_STATUS = Topic("sim_status", Plane.SIM, "status", pb.SimStatus)
 SIM_CONTROL = Topic("sim_control", Plane.SIM, "control", pb.SimControl)

@@ -8,15 +8,11 @@ the motor drive back.
 
 from __future__ import annotations
 
-from operator import attrgetter
-
 from bus.catalogue import DRIVE
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
 from modules.hardware import (Clock, FaceLink, IrHardware, Joint, LatchHardware, LatchReading,
                               SegmentHardware)
-
-_PHOTO_FIELDS = attrgetter("id", "counts")    # one C call a reading, not two attribute loads
 
 
 class EmulatedClock(Clock):
@@ -56,7 +52,7 @@ class EmulatedJoint(Joint):
 
 class EmulatedIr(IrHardware):
     """Pulses and requests wait as plain tuples; the tick's :class:`~bus.proto.polybot_pb2.Drive`
-    is built from them once (a message each, then a copy into the drive, cost twice that)."""
+    takes them once, as its packed arrays (one ``extend`` an array, not a message each)."""
 
     def __init__(self) -> None:
         self.pulses: list[tuple[int, int, int, int]] = []     # face, emitter, on, off (local ns)
@@ -114,7 +110,7 @@ class EmulatedSegment(SegmentHardware):
         self.clock.offset_s, self.clock.rate = sense.clock_offset_s, sense.clock_rate
         self.clock.sim_s = frame.header.stamp_ns / 1e9
         self.joint.counts = sense.encoder_counts
-        self.ir.returned = list(map(_PHOTO_FIELDS, sense.photo))
+        self.ir.returned = list(zip(sense.photo_id, sense.photo_counts))
         for ls in sense.latches:
             if ls.face <= 1:
                 self.latches.readings[ls.face] = LatchReading(ls.position, ls.temperature_c,
@@ -131,22 +127,25 @@ class EmulatedSegment(SegmentHardware):
         frames = self.node.transport.frames_sent()
         bus_frames, self._frames_counted = frames - self._frames_counted, frames
         # Field by field, repeated fields only when they have items: the same bytes as
-        # Drive(**fields) and add(**fields), at a fraction of upb's cost for keywords.
+        # Drive(**fields), at a fraction of upb's cost for keywords.
         drive = pb.Drive()
         drive.tick, drive.setpoint_rad, drive.torque_limit_nm = (
             self.tick, j.setpoint_rad, j.torque_limit_nm)
         drive.bus_frames = bus_frames
         if self.link.outgoing:
             drive.ir_tx.extend(self.link.outgoing)
-        add_pulse, add_sample = drive.pulses.add, drive.samples.add
-        for face, emitter, on, off in self.ir.pulses:
-            pulse = add_pulse()
-            pulse.face, pulse.emitter = face, emitter
-            pulse.on_local_ns, pulse.off_local_ns = on, off
-        for sid, face, detector, at in self.ir.requests:
-            request = add_sample()
-            request.id, request.face = sid, face
-            request.detector, request.at_local_ns = detector, at
+        if self.ir.pulses:      # the tuples turned into the four arrays, entry i pulse i
+            face, emitter, on, off = zip(*self.ir.pulses)
+            drive.pulse_face.extend(face)
+            drive.pulse_emitter.extend(emitter)
+            drive.pulse_on_local_ns.extend(on)
+            drive.pulse_off_local_ns.extend(off)
+        if self.ir.requests:
+            sid, face, detector, at = zip(*self.ir.requests)
+            drive.sample_id.extend(sid)
+            drive.sample_face.extend(face)
+            drive.sample_detector.extend(detector)
+            drive.sample_at_local_ns.extend(at)
         for face, current in sorted(self.latches.currents.items()):
             if current:
                 drive.latches.add(face=face, sma_current_a=current)

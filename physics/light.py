@@ -14,13 +14,12 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_left
+from collections.abc import Iterable
 from dataclasses import replace
-from operator import attrgetter
 
 import mujoco
 import numpy as np
 
-from bus.proto import polybot_pb2 as pb
 from physics.model import ModelIndex
 from physics.optics import AmbientLight, VariationSpec, sample_plate
 from physics.parts.datasheet import datasheet
@@ -32,9 +31,6 @@ from physics.variation import ModuleHardware
 
 RANGE_M = 0.25          # plates farther apart than this see nothing of each other
 _PLATE, _AMBIENT, _NOISE = 0x0917, 0xA4B1, 0x0150
-# A drive's pulses and requests read as tuples by one C call each (a third cheaper than a loop)
-_PULSE_FIELDS = attrgetter("face", "emitter", "on_local_ns", "off_local_ns")
-_REQUEST_FIELDS = attrgetter("id", "face", "detector", "at_local_ns")
 
 
 # A pulse in sim time: (on_s, off_s, module, face, emitter); a tuple, made by the thousand.
@@ -112,29 +108,34 @@ class LightField:
         self._placed_now.clear()
         self.pulses = [p for p in self.pulses if p[1] > start_s]
 
-    def add_pulses(self, module: int, pulses: list[pb.EmitterPulse]) -> None:
+    def add_pulses(self, module: int, pulses: Iterable[tuple[int, int, int, int]]) -> None:
+        """A module's emitter pulses of the coming tick: (face, emitter, on, off in local ns)."""
         offset_s, rate = self._clock(module)
         add = self.pulses.append
-        for face, emitter, on, off in map(_PULSE_FIELDS, pulses):
+        for face, emitter, on, off in pulses:
             if face > 1 or emitter > 3 or off <= on:
                 continue
             add(((on * 1e-9 - offset_s) / rate, (off * 1e-9 - offset_s) / rate,
                  module, face, emitter))
 
-    def sample(self, module: int, requests: list[pb.SampleRequest]) -> list[tuple[int, int]]:
-        """Read every requested detector of ``module`` at its instant: (request id, counts).
+    def sample(self, module: int, requests: list[tuple[int, int, int, int]]
+               ) -> tuple[list[int], list[int]]:
+        """Read every requested detector of ``module`` at its instant.
+
+        ``requests`` are (id, face, detector, at in local ns); the answer is the
+        request ids and their counts, entry by entry.
 
         The light of each pulse is added sample by sample on floats, in pulse
         order: the same additions, so the same bits, as numpy's masked ``+=``
         over the batch, without a handful of array calls per pulse.
         """
-        out: list[tuple[int, int]] = []
+        ids: list[int] = []
+        out: list[int] = []
         offset_s, rate = self._clock(module)
-        wanted = list(map(_REQUEST_FIELDS, requests))
         for face in (0, 1):
             receiving = (module, face)
             n_det = self.plates[receiving].detector_positions.shape[0]
-            batch = [r for r in wanted if r[1] == face and r[2] < n_det]
+            batch = [r for r in requests if r[1] == face and r[2] < n_det]
             if not batch:
                 continue
             times = [(r[3] * 1e-9 - offset_s) / rate for r in batch]
@@ -161,5 +162,6 @@ class LightField:
                 level = np.array(lit_level)
             sd = np.hypot(self.noise.read_sigma, self.noise.relative_sigma * level)
             counts = adc(level + self.rng.normal(0.0, 1.0, level.shape) * sd)
-            out.extend((r[0], c) for r, c in zip(batch, counts.tolist()))
-        return out
+            ids.extend([r[0] for r in batch])
+            out.extend(counts.tolist())
+        return ids, out

@@ -70,7 +70,7 @@ class PhysicsServer:
         self._wires = {m: (self.index.joint_qpos[m], hw.encoder_bias_rad, hw.clock_offset_s,
                            1.0 + hw.clock_drift_ppm * 1e-6) for m, hw in self.hardware.items()}
         self.light = LightField(scenario, self.model, self.data, self.index, self.hardware)
-        self.photo: dict[int, list[tuple[int, int]]] = {}   # module -> (request id, counts)
+        self.photo: dict[int, tuple[list[int], list[int]]] = {}   # module -> request ids, counts
         self.connectors = ConnectorBank(scenario, self.model, self.data, self.index,
                                         self.light.plates)
         self.ir_rx: dict[int, list[pb.IrMessage]] = {}
@@ -224,11 +224,9 @@ class PhysicsServer:
             if heard:
                 part.ir_rx.extend(heard)
             photo = self.photo.pop(module, None)
-            if photo:
-                add_photo = part.photo.add
-                for sid, counts in photo:   # set field by field: a third cheaper than add(**)
-                    reading = add_photo()
-                    reading.id, reading.counts = sid, counts
+            if photo is not None:
+                part.photo_id.extend(photo[0])
+                part.photo_counts.extend(photo[1])
         self.node.publish(SENSES, frame)
 
     def _publish_can_tick(self) -> None:
@@ -243,11 +241,16 @@ class PhysicsServer:
     def _apply_light(self) -> None:
         """This tick's emitter pulses and detector samples (only this tick's drives)."""
         self.light.begin_tick(self.tick * self.period_ns / 1e9)
-        for module in sorted(self.drives):
-            self.light.add_pulses(module, self.drives[module].pulses)
-        for module in sorted(self.drives):
-            if self.drives[module].samples:
-                self.photo[module] = self.light.sample(module, self.drives[module].samples)
+        drives = sorted(self.drives.items())
+        for module, drive in drives:      # each array's entry i is pulse i (request i)
+            if drive.pulse_face:
+                self.light.add_pulses(module, zip(drive.pulse_face, drive.pulse_emitter,
+                                                  drive.pulse_on_local_ns, drive.pulse_off_local_ns))
+        for module, drive in drives:
+            if drive.sample_id:
+                self.photo[module] = self.light.sample(module, list(zip(
+                    drive.sample_id, drive.sample_face, drive.sample_detector,
+                    drive.sample_at_local_ns)))
 
     def _apply_faces(self) -> None:
         """This tick's SMA currents and face-to-face IR messages (only this tick's drives)."""

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from bus.node import Node
-from bus.proto import polybot_pb2 as pb
 from bus.transport import open_transport
 from physics.scenario import parse_scenario
 from physics.server import PhysicsServer
@@ -65,13 +64,15 @@ def test_a_sample_reads_the_pulse_lit_at_its_instant_on_either_clock(server_for)
 
     light.begin_tick(0.0)
     # module 1 lights emitter 0 from 5 to 6 ms sim time, on its own clock
-    light.add_pulses(1, [pb.EmitterPulse(face=1, emitter=0, on_local_ns=local_ns(hw1, 0.005),
-                                         off_local_ns=local_ns(hw1, 0.006))])
+    # (face, emitter, on, off)
+    light.add_pulses(1, [(1, 0, local_ns(hw1, 0.005), local_ns(hw1, 0.006))])
     best = int(np.argmax(light.matrix((1, 1), (2, 1))[0]))
-    reads = light.sample(2, [
-        pb.SampleRequest(id=1, face=1, detector=best, at_local_ns=local_ns(hw2, 0.0055)),
-        pb.SampleRequest(id=2, face=1, detector=best, at_local_ns=local_ns(hw2, 0.0065)),
+    ids, counts = light.sample(2, [          # (id, face, detector, at)
+        (1, 1, best, local_ns(hw2, 0.0055)),
+        (2, 1, best, local_ns(hw2, 0.0065)),
     ])
+    reads = list(zip(ids, counts))
+    assert ids == [1, 2]
     lit, dark = dict(reads)[1], dict(reads)[2]
     assert lit - dark > 100, "the lit sample sees the pulse, the later one only ambient"
     assert 20 < dark < 200, "ambient light is there, in ADC counts"
