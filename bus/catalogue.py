@@ -29,6 +29,7 @@ import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum
+from operator import attrgetter
 
 from google.protobuf.descriptor import Descriptor, FieldDescriptor
 from google.protobuf.message import DecodeError, Message
@@ -195,18 +196,16 @@ def _at_most(**limits: int) -> Validator:
     return check
 
 
-def _same_lengths(*groups: tuple[str, ...]) -> Validator:
-    """Packed arrays read entry by entry together (entry i of each is one pulse, one
-    request, one reading): each group's arrays the same length."""
-    def check(msg: Message) -> str | None:
-        for names in groups:
-            lengths = [len(getattr(msg, name)) for name in names]
-            if min(lengths) != max(lengths):
-                return ("inconsistent arrays: " +
-                        ", ".join(f"{n} {k}" for n, k in zip(names, lengths)))
-        return None
-
-    return check
+def _ir_arrays_agree(msg: Message) -> str | None:
+    """A drive's packed arrays are read entry by entry together (entry i of each is one
+    pulse, one sample request): each group the same length."""
+    if not (len(msg.pulse_face) == len(msg.pulse_emitter) == len(msg.pulse_on_local_ns)
+            == len(msg.pulse_off_local_ns)):
+        return "inconsistent pulse arrays: not one length"
+    if not (len(msg.sample_id) == len(msg.sample_face) == len(msg.sample_detector)
+            == len(msg.sample_at_local_ns)):
+        return "inconsistent sample request arrays: not one length"
+    return None
 
 
 def _all(*checks: Validator) -> Validator:
@@ -282,10 +281,15 @@ def _senses_sane(msg: Message) -> str | None:
     return None
 
 
-def _sense_clock_finite(sense: Message) -> str | None:
+def _sense_part_sane(sense: Message) -> str | None:
+    """A module's part of the frame: its clock finite, its photo arrays one length (entry i
+    of each is one reading)."""
     if not (math.isfinite(sense.clock_offset_s) and math.isfinite(sense.clock_rate)):
         return (f"non-finite clock of module {sense.module} "
                 f"({sense.clock_offset_s}, {sense.clock_rate})")
+    if len(sense.photo_id) != len(sense.photo_counts):
+        return (f"inconsistent photo arrays of module {sense.module}: "
+                f"{len(sense.photo_id)} ids, {len(sense.photo_counts)} counts")
     return None
 
 
@@ -305,9 +309,47 @@ def _float_paths(descriptor: Descriptor) -> tuple[_FieldPlan, _FieldPlan]:
     return tuple(floats), tuple(nested)
 
 
+@functools.lru_cache(maxsize=None)
+def _finite_fast(descriptor: Descriptor, skip: str | None) -> Callable[[Message], bool]:
+    """Whether every float of a message of this type (but in field ``skip``) is finite: the
+    plan of :func:`_float_paths` read with one ``attrgetter`` call for the scalars, compiled
+    once per type (the receive path's most frequent check)."""
+    floats, nested = _float_paths(descriptor)
+    scalars = tuple(name for name, repeated in floats if not repeated)
+    arrays = tuple(name for name, repeated in floats if repeated)
+    subs = tuple((name, repeated, _finite_fast(descriptor.fields_by_name[name].message_type, None))
+                 for name, repeated in nested if name != skip)
+    read = attrgetter(*scalars) if len(scalars) > 1 else None
+    one = scalars[0] if len(scalars) == 1 else None
+    isfinite = math.isfinite
+
+    def ok(msg: Message) -> bool:
+        if read is not None:
+            if not all(map(isfinite, read(msg))):
+                return False
+        elif one is not None and not isfinite(getattr(msg, one)):
+            return False
+        for name in arrays:
+            if not all(map(isfinite, getattr(msg, name))):
+                return False
+        for name, repeated, sub_ok in subs:
+            value = getattr(msg, name)
+            if repeated:
+                for sub in value:
+                    if not sub_ok(sub):
+                        return False
+            elif not sub_ok(value):
+                return False
+        return True
+
+    return ok
+
+
 def all_finite(msg: Message, skip: str | None = None) -> str | None:
     """Every float anywhere in the message (but in its field ``skip``) finite: no NaN or
     infinity reaches a receiver."""
+    if _finite_fast(msg.DESCRIPTOR, skip)(msg):
+        return None     # the usual answer, found fast; else the first problem, in words
     floats, nested = _float_paths(msg.DESCRIPTOR)
     isfinite = math.isfinite
     for name, repeated in floats:
@@ -489,13 +531,10 @@ TOPOLOGY = Topic(
     )),
 )
 SENSES = Topic("senses", Plane.HW, "senses", pb.SenseFrame, _senses_sane, parts="senses",
-               validate_part=_all(_sense_clock_finite,
-                                  _same_lengths(("photo_id", "photo_counts"))))
+               validate_part=_sense_part_sane)
 DRIVE = Topic(
     "drive", Plane.HW, "{module}/drive", pb.Drive,
-    _all(_finite("setpoint_rad", "torque_limit_nm"), _torque_non_negative,
-         _same_lengths(("pulse_face", "pulse_emitter", "pulse_on_local_ns", "pulse_off_local_ns"),
-                       ("sample_id", "sample_face", "sample_detector", "sample_at_local_ns"))),
+    _all(_finite("setpoint_rad", "torque_limit_nm"), _torque_non_negative, _ir_arrays_agree),
     sender="module",
 )
 SIM_STATUS = Topic("sim_status", Plane.SIM, "status", pb.SimStatus)

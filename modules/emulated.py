@@ -8,11 +8,17 @@ the motor drive back.
 
 from __future__ import annotations
 
+from operator import attrgetter
+
 from bus.catalogue import DRIVE
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
 from modules.hardware import (Clock, FaceLink, IrHardware, Joint, LatchHardware, LatchReading,
                               SegmentHardware)
+
+# A module's part of the frame read by one C call, not an attribute load a field
+_SENSE_FIELDS = attrgetter("clock_offset_s", "clock_rate", "encoder_counts", "photo_id",
+                           "photo_counts", "latches", "ir_rx")
 
 
 class EmulatedClock(Clock):
@@ -107,15 +113,16 @@ class EmulatedSegment(SegmentHardware):
     def load(self, frame: pb.SenseFrame, sense: pb.Sense) -> None:
         """Latch this tick's wires: this module's part of the tick's frame."""
         self.tick = frame.tick
-        self.clock.offset_s, self.clock.rate = sense.clock_offset_s, sense.clock_rate
-        self.clock.sim_s = frame.header.stamp_ns / 1e9
-        self.joint.counts = sense.encoder_counts
-        self.ir.returned = list(zip(sense.photo_id, sense.photo_counts))
-        for ls in sense.latches:
+        clock = self.clock
+        (clock.offset_s, clock.rate, self.joint.counts, photo_id, photo_counts, latches,
+         ir_rx) = _SENSE_FIELDS(sense)
+        clock.sim_s = frame.header.stamp_ns / 1e9
+        self.ir.returned = list(zip(photo_id, photo_counts)) if photo_id else []
+        for ls in latches:
             if ls.face <= 1:
                 self.latches.readings[ls.face] = LatchReading(ls.position, ls.temperature_c,
                                                               ls.current_a, ls.engaged)
-        self.link.incoming = [(m.face, bytes(m.payload), m.detector) for m in sense.ir_rx]
+        self.link.incoming = [(m.face, bytes(m.payload), m.detector) for m in ir_rx]
 
     def flush(self) -> None:
         """Send the motor drive for this tick (last, after the module's bus traffic).

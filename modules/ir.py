@@ -36,14 +36,19 @@ OVERLAP_COUNTS = 20              # light in a dark gap beyond noise (~3 counts):
 
 @dataclass
 class _Exchange:
-    """Samples of one receiving face during one other face's slot in one cycle."""
+    """Samples of one receiving face during one other face's slot in one cycle.
+
+    ``dark`` and ``lit`` hold reading ``e * n_detectors + d`` (emitter e, detector d), None
+    until it comes: the order the sample set's values go out in, without a key each.
+    """
 
     face: int
     slot: int
     cycle: int
     expected: int
-    dark: dict[tuple[int, int], int] = field(default_factory=dict)   # (emitter, detector)
-    lit: dict[tuple[int, int], int] = field(default_factory=dict)
+    dark: list[int | None] = field(default_factory=list)
+    lit: list[int | None] = field(default_factory=list)
+    filled: int = 0     # readings in, each counted once
 
 
 class IrDriver:
@@ -61,7 +66,8 @@ class IrDriver:
         self.leader: int | None = None
         self.synced = False
         self._next_id = 1
-        self._pending: dict[int, tuple[_Exchange, str, int, int]] = {}
+        # request id -> (its exchange, that exchange's dark or lit readings, the index in them)
+        self._pending: dict[int, tuple[_Exchange, list[int | None], int]] = {}
         self._exchanges: dict[tuple[int, int, int], _Exchange] = {}
         self.sets_sent = 0
         self.overlaps = 0
@@ -145,30 +151,38 @@ class IrDriver:
     def _plan_samples(self, hw: IrHardware, face: int, slot: int, cycle: int, slot_start: int,
                       sub: int, dark: int, start_ns: int, end_ns: int) -> None:
         key = (face, slot, cycle)
+        n_det = self.detectors
+        pending, sample = self._pending, hw.sample
         for e in range(EMITTERS):
-            for kind, at in (("dark", slot_start + e * sub + dark // 2),
-                             ("lit", slot_start + e * sub + dark + (sub - dark) // 2)):
+            for lit, at in ((False, slot_start + e * sub + dark // 2),
+                            (True, slot_start + e * sub + dark + (sub - dark) // 2)):
                 if not start_ns <= at < end_ns:
                     continue
                 ex = self._exchanges.get(key)
                 if ex is None:
-                    ex = self._exchanges[key] = _Exchange(face, slot, cycle,
-                                                          2 * EMITTERS * self.detectors)
-                for d in range(self.detectors):
-                    sid = self._next_id
-                    self._next_id += 1
-                    self._pending[sid] = (ex, kind, e, d)
-                    hw.sample(sid, face, d, at)
+                    ex = self._exchanges[key] = _Exchange(
+                        face, slot, cycle, 2 * EMITTERS * n_det,
+                        [None] * (EMITTERS * n_det), [None] * (EMITTERS * n_det))
+                readings = ex.lit if lit else ex.dark
+                sid = self._next_id
+                for d in range(n_det):
+                    pending[sid] = (ex, readings, e * n_det + d)
+                    sample(sid, face, d, at)
+                    sid += 1
+                self._next_id = sid
 
     def receive(self, levels: list[tuple[int, int]]) -> None:
         """File the levels the hardware returned; publish every completed exchange."""
+        pop = self._pending.pop
         for sid, counts in levels:
-            entry = self._pending.pop(sid, None)
+            entry = pop(sid, None)
             if entry is None:
                 continue
-            ex, kind, e, d = entry
-            (ex.dark if kind == "dark" else ex.lit)[(e, d)] = counts
-            if len(ex.dark) + len(ex.lit) == ex.expected:
+            ex, readings, i = entry
+            if readings[i] is None:
+                ex.filled += 1
+            readings[i] = counts
+            if ex.filled == ex.expected:
                 self._publish(ex)
 
     def _light_in_the_dark(self, ex: _Exchange) -> bool:
@@ -180,20 +194,20 @@ class IrDriver:
         from its detector's mean over the exchange, minus the departure
         common to all detectors at that gap.
         """
-        d_range = range(self.detectors)
-        mean = [sum(ex.dark[(e, d)] for e in range(EMITTERS)) / EMITTERS for d in d_range]
+        n_det = self.detectors
+        dark = ex.dark
+        mean = [sum(dark[d::n_det]) / EMITTERS for d in range(n_det)]   # over the emitters
         for e in range(EMITTERS):
-            dev = [ex.dark[(e, d)] - mean[d] for d in d_range]
+            dev = [v - m for v, m in zip(dark[e * n_det:(e + 1) * n_det], mean)]
             common = sum(dev) / len(dev)
-            if max(abs(v - common) for v in dev) > OVERLAP_COUNTS:
+            if max([abs(v - common) for v in dev]) > OVERLAP_COUNTS:
                 return True
         return False
 
     def _publish(self, ex: _Exchange) -> None:
         if self._exchanges.get((ex.face, ex.slot, ex.cycle)) is ex:
             del self._exchanges[(ex.face, ex.slot, ex.cycle)]
-        values = [max(0, ex.lit[(e, d)] - ex.dark[(e, d)])
-                  for e in range(EMITTERS) for d in range(self.detectors)]
+        values = [max(0, lit - dark) for lit, dark in zip(ex.lit, ex.dark)]   # e-major, as sent
         overlap = self._light_in_the_dark(ex)
         self.overlaps += overlap
         self.sets_sent += 1

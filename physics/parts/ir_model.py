@@ -157,16 +157,19 @@ def place(plate: PlateOptics, position: Sequence[float], rotation: Sequence[floa
     """``plate``'s parts in the world for a pose: ``position`` (3) and a row-major
     rotation (9 floats, like MuJoCo's ``site_xmat``), rounded as :func:`intensity_matrix`."""
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation
-    rows = ((r00, r01, r02), (r10, r11, r12), (r20, r21, r22))
     t0, t1, t2 = position
     e_pos, e_dir, d_pos, d_dir, _, _ = plate._floats
 
+    # _dot3 of each row with each point, written out (a call each cost more than its sum)
     def points(pts: tuple[Vec, ...]) -> tuple[Vec, ...]:
-        return tuple((_dot3(rows[0], p) + t0, _dot3(rows[1], p) + t1, _dot3(rows[2], p) + t2)
-                     for p in pts)
+        return tuple(((r00 * p0 + r02 * p2) + r01 * p1 + t0,
+                      (r10 * p0 + r12 * p2) + r11 * p1 + t1,
+                      (r20 * p0 + r22 * p2) + r21 * p1 + t2) for p0, p1, p2 in pts)
 
     def dirs(pts: tuple[Vec, ...]) -> tuple[Vec, ...]:
-        return tuple((_dot3(rows[0], p), _dot3(rows[1], p), _dot3(rows[2], p)) for p in pts)
+        return tuple(((r00 * p0 + r02 * p2) + r01 * p1,
+                      (r10 * p0 + r12 * p2) + r11 * p1,
+                      (r20 * p0 + r22 * p2) + r21 * p1) for p0, p1, p2 in pts)
 
     return PlacedPlate(plate, points(e_pos), dirs(e_dir), points(d_pos), dirs(d_dir),
                        (r00, r10, r20))
