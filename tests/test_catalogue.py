@@ -219,6 +219,21 @@ def test_decode_rejects_negative_command_speed_and_drive_torque():
         decode(DRIVE, _encoded(drive))
 
 
+@pytest.mark.parametrize("short", ["pulse_off_local_ns", "pulse_face", "sample_detector",
+                                   "sample_id"])
+def test_decode_rejects_a_drive_whose_ir_arrays_differ_in_length(short: str):
+    """Entry i of each packed array is one pulse (one request): a short array would pair
+    the rest's entries with nothing."""
+    drive = pb.Drive(tick=1, setpoint_rad=0.1, torque_limit_nm=0.5,
+                     pulse_face=[1, 1], pulse_emitter=[0, 1], pulse_on_local_ns=[5, 9],
+                     pulse_off_local_ns=[8, 12], sample_id=[1, 2], sample_face=[0, 0],
+                     sample_detector=[0, 1], sample_at_local_ns=[6, 6])
+    assert decode(DRIVE, _encoded(drive)).sample_id == [1, 2]
+    del getattr(drive, short)[-1]
+    with pytest.raises(MalformedMessage, match="inconsistent"):
+        decode(DRIVE, _encoded(drive))
+
+
 def test_decode_rejects_a_non_finite_truth_pose():
     truth = _fill(pb.Truth())
     truth.plates[1].qx = math.nan
@@ -435,6 +450,11 @@ def test_a_frames_parts_are_checked_by_the_receiver_that_takes_one():
     with pytest.raises(MalformedMessage, match=r"non-finite clock of module 2 \(0\.0, nan\)"):
         decode_whole(SENSES, frame.SerializeToString())
     bad.clock_rate = 1.0
+    bad.photo_id.extend([4, 5])
+    bad.photo_counts.append(300)
+    assert check_part(SENSES, bad) == "inconsistent photo arrays of module 2: 2 ids, 1 counts"
+    bad.photo_counts.append(301)
+    assert check_part(SENSES, bad) is None
     bad.latches.add(face=0, temperature_c=float("inf"))
     assert check_part(SENSES, bad).startswith("non-finite")
     frame.senses.add(module=1)
