@@ -1,6 +1,7 @@
 """Evaluation throughput: trials of a scenario per minute over ``local`` (prints JSON).
 
     python bench/eval_throughput.py [--scenario scenarios/g2_grow_arm.toml] [--trials 20] [--jobs N]
+                                    [--stream evaluation|tuning]
 
 Runs ``polybot eval``'s trials (deploy/evaluation.py) with one worker a CPU
 and reports trials per minute, wall time and the success rate. Goal (issue 5,
@@ -31,13 +32,17 @@ def main() -> None:
     p.add_argument("--scenario", default="scenarios/g2_grow_arm.toml")
     p.add_argument("--trials", type=int, default=20)
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--stream", default="evaluation", choices=("evaluation", "tuning"),
+                   help="the seed stream (tuning: where the evaluation stream is held out)")
     args = p.parse_args()
     with tempfile.TemporaryDirectory(prefix="polybot-eval-bench-") as tmp:
-        result = evaluate(args.scenario, args.trials, "local", args.jobs, Path(tmp))
+        result = evaluate(args.scenario, args.trials, "local", args.jobs, Path(tmp),
+                          stream=args.stream)
     rate = result["trials_per_minute"]
     print(json.dumps({
         "benchmark": "eval_throughput", "scenario": result["scenario"], "transport": "local",
-        "trials": args.trials, "jobs": args.jobs, "wall_time_s": result["eval_wall_time_s"],
+        "trials": args.trials, "jobs": args.jobs, "stream": args.stream,
+        "wall_time_s": result["eval_wall_time_s"],
         "trials_per_minute": rate, "minutes_for_100_trials": round(100 / rate, 2),
         "success_rate": result["overall"]["rate"],
         "goal_trials_per_minute": GOAL_TRIALS_PER_MINUTE,

@@ -99,7 +99,8 @@ class ModuleRuntime:
         self.node.stamp_ns = frame.header.stamp_ns
         self.hw.load(frame, sense)
         self.ir.receive(self.hw.ir.levels())
-        messages = self._from_the_robot(self.port.receive(frame.header.stamp_ns))
+        received = self.port.receive(frame.header.stamp_ns)
+        messages = self._from_the_robot(received) if received else received   # most ticks: none
         for topic, msg in messages:
             if topic is ELECTION:
                 term = self.elector.term
@@ -117,7 +118,8 @@ class ModuleRuntime:
                 module_id=module, alive=module in self.elector.live), src=self.module_id)
         if new_term is not None:
             self._take_role(new_term)
-        self.memory.observe(self._reports_of_leaders(messages))
+        if messages:
+            self.memory.observe(self._reports_of_leaders(messages))
         self.firmware.tick(messages)
         now = self.hw.clock.now()
         for topic, msg in messages:
