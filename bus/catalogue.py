@@ -38,7 +38,7 @@ from bus.errors import MalformedMessage
 from bus.proto import polybot_pb2 as pb
 from bus.transport import keyexpr_matches
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 """Bumped whenever a message changes incompatibly; receivers drop other versions."""
 
 MAX_CACHED_KEYS = 4096
