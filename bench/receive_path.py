@@ -32,7 +32,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bus.backends.local import LocalTransport  # noqa: E402
-from bus.catalogue import DRIVE, IR_SAMPLES, JOINT_STATE, TRUTH, decode, topic_of_key  # noqa: E402
+from bus.catalogue import DRIVE, IR_SAMPLES, JOINT_STATE, TRUTH, topic_of_key  # noqa: E402
+from bus.decoding import decode  # noqa: E402
 from bus.node import Node  # noqa: E402
 from bus.proto import polybot_pb2 as pb  # noqa: E402
 

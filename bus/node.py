@@ -9,7 +9,7 @@ same in one process and in many.
 
 What a receiver checks, in order (each failure counted under its first word):
 the payload's size, that it decodes, its schema version and the topic's own
-check (``bus.catalogue.decode``); that the key names a sender and the header
+check (``bus.decoding.decode``); that the key names a sender and the header
 claims that one ("forged"); that a command's key names the module the
 message addresses ("misaddressed"); and, on keys this node sends on itself
 (:meth:`Node.guard_own`), that it sent the message ("impersonated": on an
@@ -30,7 +30,8 @@ from typing import Any
 
 from google.protobuf.message import Message
 
-from bus.catalogue import SCHEMA_VERSION, Topic, decode, topic_of_key
+from bus.catalogue import SCHEMA_VERSION, Topic, topic_of_key
+from bus.decoding import decode
 from bus.errors import MalformedMessage
 from bus.transport import Handle, SampleCallback, TokenCallback, Transport, keyexpr_matches
 

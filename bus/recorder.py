@@ -27,8 +27,9 @@ from pathlib import Path
 
 from google.protobuf.message import Message
 
-from bus.catalogue import (SCHEMA_VERSION, SENSES, SIM_STATUS, TRUTH, Topic, decode_whole,
-                           file_descriptor_set, liveliness_key, topic_of_key)
+from bus.catalogue import (SCHEMA_VERSION, SENSES, SIM_STATUS, TRUTH, Topic, file_descriptor_set,
+                           liveliness_key, topic_of_key)
+from bus.decoding import decode_whole
 from bus.errors import LogError, MalformedMessage, PolybotError
 from bus.log.reader import ChannelInfo, LogInfo, LogReader, open_polybot_log
 from bus.log.scene import SceneDeriver, protobuf_schema
@@ -151,7 +152,7 @@ class McapLog:
     def write(self, key: str, payload: bytes, decoded: Message | None = None) -> Message | None:
         """Log one message at its header stamp; the decoded message, if it was logged as one.
 
-        ``decoded`` is the payload as :func:`~bus.catalogue.decode_whole` gave it, if the
+        ``decoded`` is the payload as :func:`~bus.decoding.decode_whole` gave it, if the
         caller has it already (it is not decoded twice).
 
         A message that fails the catalogue's checks is kept as evidence, on its

@@ -14,7 +14,8 @@ from collections import Counter
 
 from google.protobuf.message import Message
 
-from bus.catalogue import FLOAT32_SLACK, JOINT_COMMAND, JOINT_STATE, Topic
+from bus.catalogue import JOINT_COMMAND, JOINT_STATE, Topic
+from bus.checks import FLOAT32_SLACK
 from bus.proto import polybot_pb2 as pb
 from bus.flash import FirmwareConfig
 from modules.fencing import fence_problem

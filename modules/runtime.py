@@ -9,7 +9,8 @@ from google.protobuf.message import Message
 
 from bus.catalogue import (COORDINATOR_DEBUG, ELECTION, JOINT_COMMAND, LATCH_COMMAND,
                            LIVELINESS_SEEN, PHASE, SENSES, SIM_STATUS, SLOT_ASSIGN, SLOT_SYNC,
-                           TOPOLOGY, Topic, check_part, liveliness_key, sender_keyexprs)
+                           TOPOLOGY, Topic, liveliness_key, sender_keyexprs)
+from bus.decoding import check_part
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
 from coordinator.debug import DebugChannel

@@ -11,24 +11,10 @@ from google.protobuf.descriptor import FieldDescriptor
 from google.protobuf.message import Message
 
 from bus.backends.local import LocalTransport
-from bus.catalogue import (
-    DRIVE,
-    SENSES,
-    JOINT_COMMAND,
-    JOINT_STATE,
-    SCHEMA_VERSION,
-    TOPICS,
-    TRUTH,
-    CanField,
-    Plane,
-    Topic,
-    check_part,
-    decode,
-    decode_whole,
-    file_descriptor_set,
-    module_of_key,
-    topic_of_key,
-)
+from bus.catalogue import (DRIVE, SENSES, JOINT_COMMAND, JOINT_STATE, SCHEMA_VERSION, TOPICS,
+                           TRUTH, CanField, Plane, Topic, file_descriptor_set, module_of_key,
+                           topic_of_key)
+from bus.decoding import check_part, decode, decode_whole
 from bus.errors import MalformedMessage
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb

@@ -28,9 +28,10 @@ from bus.can.codec import BUS_TOPICS, FrameDecoder, frame_length
 from bus.can.identifier import FrameId
 from bus.can.settings import CanSettings
 from bus.catalogue import (ELECTION, IR_SAMPLES, JOINT_COMMAND, LATCH_COMMAND, MAX_BYTES,
-                           MAX_OTHER_BYTES, MISSION, PHASE, SCHEMA_VERSION, SLOT_ASSIGN,
-                           SLOT_SYNC, TOPICS, TOPOLOGY, Topic, all_finite, decode,
-                           decode_whole, defined_enums)
+                           MAX_OTHER_BYTES, MISSION, PHASE, SCHEMA_VERSION, SLOT_ASSIGN, SLOT_SYNC,
+                           TOPICS, TOPOLOGY, Topic)
+from bus.decoding import decode, decode_whole
+from bus.checks import all_finite, defined_enums
 from bus.errors import MalformedMessage
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb

@@ -14,7 +14,8 @@ from collections.abc import Callable
 
 from bus.backends.can import CanTransport
 from bus.can.settings import CanSettings
-from bus.catalogue import CAN_TICK, ROOT, decode
+from bus.catalogue import CAN_TICK, ROOT
+from bus.decoding import decode
 from bus.errors import MalformedMessage
 from bus.transport import Handle, SampleCallback, TokenCallback, Transport, keyexprs_intersect
 

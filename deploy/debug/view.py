@@ -20,7 +20,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bus.catalogue import ROOT, decode, file_descriptor_set, topic_of_key
+from bus.catalogue import ROOT, file_descriptor_set, topic_of_key
+from bus.decoding import decode
 from bus.errors import MalformedMessage, PolybotError
 from bus.log.reader import LogMessage
 from bus.log.scene import SceneDeriver, protobuf_schema
