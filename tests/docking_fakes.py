@@ -31,7 +31,8 @@ import pytest
 from google.protobuf.message import Message
 
 from bus.catalogue import (IR_SAMPLES, JOINT_COMMAND, JOINT_STATE, LATCH_COMMAND, LATCH_REPORT,
-                           SLOT_ASSIGN, Topic, decode, topic_of_key)
+                           SLOT_ASSIGN, Topic, topic_of_key)
+from bus.decoding import decode
 from bus.flash import Face, FirmwareConfig
 from bus.node import Node
 from bus.port import RobotBusPort
