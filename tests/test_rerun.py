@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from bus.catalogue import SCHEMA_VERSION
 from bus.errors import LogError
 from bus.log.reader import LogReader
 from bus.proto import polybot_pb2 as pb
@@ -118,10 +119,11 @@ def foreign_logs(tmp_path: Path) -> dict[str, tuple[Path, str]]:
         w.start(profile="", library="someone-else")
         w.finish()
     old = tmp_path / "old" / "log.mcap"
-    McapLog(old, "rec", LogDescription({"schema_version": "2"})).close()
+    newer = str(SCHEMA_VERSION + 1)       # a log of a schema this polybot does not know
+    McapLog(old, "rec", LogDescription({"schema_version": newer})).close()
     text = tmp_path / "text.mcap"
     text.write_text("hello, not a log")
-    return {"other": (other, "not a polybot log"), "old": (old, "schema version 2"),
+    return {"other": (other, "not a polybot log"), "old": (old, f"schema version {newer}"),
             "text": (text, "not an MCAP file")}
 
 
