@@ -13,6 +13,11 @@ from deploy.cli_output import num, out_dir
 from physics.trial import check_stream
 
 
+def workers(args: argparse.Namespace) -> int:
+    """``--jobs``, or one worker per CPU."""
+    return args.jobs if args.jobs is not None else os.cpu_count() or 1
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     """``polybot eval``: seeded trials of a scenario, their aggregate and plots."""
 
@@ -21,7 +26,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)       # bad input stops here, before any trial
     check_stream(args.stream)
-    jobs = args.jobs if args.jobs is not None else os.cpu_count() or 1
+    jobs = workers(args)
     if args.trials < 1 or jobs < 1:
         raise PolybotError(f"--trials {args.trials} --jobs {jobs}: both must be at least 1; "
                            "pass e.g. --trials 20 --jobs 2")
@@ -76,15 +81,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 def cmd_paper(args: argparse.Namespace) -> int:
     """``polybot paper``: the paper's results reproduced as a table (optionally into a README)."""
-
-    from deploy.paper import reproduce, table_rows, write_table
-
-    from deploy.paper import check_readme
+    from deploy.paper import check_readme, reproduce, table_rows, write_table
 
     check_stream(args.stream)
     trials, seeds = (1, 4) if args.quick else (args.trials, args.seeds)
     sizes = (4, 8, 16) if args.quick else (4, 8, 12, 16, 24, 32, 48)
-    jobs = args.jobs if args.jobs is not None else os.cpu_count() or 1
+    jobs = workers(args)
     if trials < 1 or seeds < 1 or jobs < 1:
         raise PolybotError("--trials, --seeds and --jobs must be at least 1")
     if args.readme is not None:
