@@ -11,6 +11,7 @@ from bus.catalogue import JOINT_COMMAND, LATCH_COMMAND, LATCH_REPORT
 from bus.proto import polybot_pb2 as pb
 from coordinator.docking.phase import Done, Failed
 from coordinator.docking.motion import seek_tilt
+from coordinator.docking.settle import give_way_until_settled, keeping_turn, turn_rad
 from coordinator.docking.short_range import ShortRange
 from physics.parts.geometry import invert, transform
 from tests.docking_fakes import Rig, at_medium_end, rigs, run_phase  # noqa: F401 (rigs: a fixture)
@@ -96,8 +97,12 @@ def test_g3_retries_from_where_medium_range_left_it_then_fails_pins_not_seated(r
     p = rig.ctx.profile
     assert result == Failed(pb.REASON_PINS_NOT_SEATED, p.short_tries, p.short_tries)
     goals = rig.bus.ik_goals()
-    back = [i for i, g in enumerate(goals) if np.allclose(g, rig.ctx.press_from[0], atol=1e-9)]
-    assert len(back) == p.short_tries - 1               # each retry starts over from there
+    # Each retry starts over from there, turned as the plate settled (in the fake, only
+    # by what the joints stopped short of the wiggles' way back).
+    origin = rig.ctx.press_from[0]
+    back = [i for i, g in enumerate(goals) if np.allclose(g[:3, 3], origin[:3, 3], atol=1e-9)]
+    assert len(back) == p.short_tries - 1
+    assert all(turn_rad(goals[i], origin) < math.radians(0.5) for i in back)
     expected = wiggles(p, planar=True)
     n_press, n_settled = press_steps(rig, rig.ctx.press_from[1]), press_steps(rig, 0.0)
     for start in [-1] + back:
@@ -179,3 +184,59 @@ def test_every_press_starts_from_where_medium_range_left_the_face(rigs, scenario
     np.testing.assert_allclose(rig.ctx.press_from[0], t_m, atol=1e-12)
     assert rig.ctx.press_from[1] == pytest.approx(max(rig.ctx.profile.medium_end_gap_m, 0.001),
                                                   abs=2e-4)
+
+
+def run_motion(rig: Rig, motion, drift=None, limit_s: float = 30.0) -> float:
+    """Tick ``motion`` to its end (``drift(modules)`` each tick); the seconds it took."""
+    start = rig.clock.now
+    while rig.clock.now - start < limit_s:
+        if drift:
+            drift(rig.modules)
+        rig.tick()
+        try:
+            next(motion)
+        except StopIteration:
+            return rig.clock.now - start
+    raise AssertionError("the motion did not end")
+
+
+def test_g3_gives_way_only_until_the_face_stops_turning(rigs) -> None:
+    """A face the bores no longer turn: giving way ends once it has been still for
+    ``seat_still_s``, well before the cap (tuning trials 18 and 22 of g3_dock_3d needed
+    more than 2 s, 16 was lifted off the face at 6 s)."""
+    rig = at_medium_end(rigs, "g3_dock_3d")
+    p = rig.ctx.profile
+    took = run_motion(rig, give_way_until_settled(rig.ctx))
+    assert p.seat_still_s <= took < p.seat_still_s + 0.5 < p.seat_relax_max_s
+    assert rig.bus.sent(JOINT_COMMAND)            # it re-held the joints meanwhile
+
+
+def test_g3_gives_way_while_the_face_turns_but_no_longer_than_the_cap(rigs) -> None:
+    rig = at_medium_end(rigs, "g3_dock_3d")
+    p = rig.ctx.profile
+    last = rig.ctx.model.mover.module_ids[-1]
+    rate = 2 * p.seat_still_rad / p.seat_still_s * rig.clock.period_s   # twice the still rate
+
+    rig.modules.stuck.add(last)             # not the drive's doing: the bores turn it
+
+    def turning(modules) -> None:           # steadily, twice as fast as "still"
+        modules.angles[last] += rate
+
+    took = run_motion(rig, give_way_until_settled(rig.ctx), turning)
+    assert took == pytest.approx(p.seat_relax_max_s, abs=0.15)
+
+
+def test_g3_giving_way_ends_once_latched(rigs) -> None:
+    rig = at_medium_end(rigs, "g3_dock_3d", seated=lambda offset: True)
+    took = run_motion(rig, give_way_until_settled(rig.ctx))
+    assert rig.ctx.latched() and took < rig.ctx.profile.seat_still_s
+
+
+def test_a_retry_keeps_the_settled_turn_at_medium_ranges_end_position() -> None:
+    origin = transform((0.10, 0.02, 0.30), (0.0, 0.1, 0.2))
+    settled = transform((0.098, 0.021, 0.301), (0.03, 0.12, 0.19))
+    goal = keeping_turn(origin, settled)
+    np.testing.assert_allclose(goal[:3, 3], origin[:3, 3])
+    np.testing.assert_allclose(goal[:3, :3], settled[:3, :3])
+    assert turn_rad(goal, settled) == pytest.approx(0.0, abs=1e-7)
+    assert turn_rad(origin, transform((0, 0, 0), (0.0, 0.1, 0.25))) > 0.04

@@ -183,6 +183,15 @@ class DockingProfile:
     """Short range, pressed in but not latched: give way this long to the pins' bores, which
     pull the plate toward its seat (assumed, not tuned). G2 does the same in the latch phase
     while the spring closes (``latch.reseat``; tuning trials 31 and 35 of g2_grow_arm)."""
+    seat_relax_max_s: float = 8.0
+    """G3 short range gives way until the face stops turning (:mod:`coordinator.docking.settle`),
+    at most this long: a limp arm can lift the plate off the face (tuning trial 16 of
+    g3_dock_3d, held 6 s) ..."""
+    seat_still_s: float = 1.0
+    """... stopped: the kinematic model's face turned less than ``seat_still_rad`` over the
+    last this long (the bores pull it home with a ~2 s time constant) ..."""
+    seat_still_rad: float = math.radians(0.1)
+    """... (the model tracks the face's turn to 0.15-0.33 degrees rms)."""
     relax_s: float = 1.0
     """After latching: hold where the joints are for this long ..."""
     relax_every_s: float = 0.1

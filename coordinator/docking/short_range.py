@@ -15,8 +15,9 @@ from __future__ import annotations
 
 from bus.proto import polybot_pb2 as pb
 from coordinator.docking.context import DockContext
-from coordinator.docking.motion import give_way, move_face, press, wait_latches
+from coordinator.docking.motion import move_face, press, wait_latches
 from coordinator.docking.phase import Done, Phase, PhaseFailed, Script
+from coordinator.docking.settle import give_way_until_settled, keeping_turn
 
 
 class ShortRange(Phase):
@@ -43,17 +44,23 @@ class ShortRange(Phase):
             yield from press(ctx, *ctx.press_from, wiggling=False)
             return Done(pb.METHOD_INVERSE_KINEMATICS,
                         "pressed past contact with the latches open (G2 is blind here)")
+        start = ctx.press_from[0]
         for attempt in range(p.short_tries):
             ctx.wait_for(pb.REASON_PINS_NOT_SEATED, attempt, p.short_tries)
             if attempt:
-                yield from move_face(ctx, ctx.press_from[0], required=False)
-            yield from press(ctx, *ctx.press_from)
+                yield from move_face(ctx, start, required=False)
+            yield from press(ctx, start, ctx.press_from[1])
             if ctx.latched():
                 return Done(pb.METHOD_WIGGLE, f"latched on press {attempt + 1}")
             # Pressed in but not home: let the bores pull the plate to the seat, then
             # press on straight from where it settled.
-            yield from give_way(ctx, p.seat_relax_s)
-            yield from press(ctx, ctx.poses()[0], 0.0, wiggling=False)
+            yield from give_way_until_settled(ctx)
+            if ctx.latched():
+                return Done(pb.METHOD_WIGGLE, f"latched giving way, press {attempt + 1}")
+            settled = ctx.poses()[0]
+            yield from press(ctx, settled, 0.0, wiggling=False)
             if ctx.latched():
                 return Done(pb.METHOD_WIGGLE, f"latched after giving way, press {attempt + 1}")
+            # The next try from medium range's end, turned as the bores turned the plate.
+            start = keeping_turn(ctx.press_from[0], settled)
         raise PhaseFailed(pb.REASON_PINS_NOT_SEATED, p.short_tries, p.short_tries)

@@ -1,0 +1,59 @@
+"""Giving way until the plate has settled: the pins' bores stop turning it.
+
+A G3 plate pressed in but not latched sits turned in its bores: the joints
+pressing it are at their torque limit and the plate turns until the bores'
+guide balances what they push (beyond the paper). Held limp (re-held where
+the joints are) the bores pull it home over a few seconds, at a rate no fixed
+wait fits; the joint encoders see the face turn (the kinematic model tracks a
+change of the face's angle to a few tenths of a degree), so the face is let
+go until that change stops.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from coordinator.docking.context import DockContext
+from coordinator.docking.motion import Motion, give_way
+
+
+def turn_rad(a: np.ndarray, b: np.ndarray) -> float:
+    """The angle of the rotation from pose ``a`` to pose ``b`` (any axis), in radians."""
+    r = a[:3, :3].T @ b[:3, :3]
+    return math.acos(max(-1.0, min(1.0, (float(np.trace(r)) - 1.0) / 2.0)))
+
+
+def still(ctx: DockContext, window_s: float, within_rad: float) -> Callable[[], bool]:
+    """A test that is true once the model's moving face turned less than ``within_rad`` over
+    the last ``window_s`` seconds (never before ``window_s`` has passed)."""
+    history: list[tuple[float, np.ndarray]] = []
+
+    def settled() -> bool:
+        pose = ctx.poses()[0]
+        history.append((ctx.now, pose))
+        while len(history) > 1 and history[1][0] <= ctx.now - window_s:
+            history.pop(0)
+        then, old = history[0]
+        return ctx.now - then >= window_s - 1e-9 and turn_rad(old, pose) < within_rad
+
+    return settled
+
+
+def give_way_until_settled(ctx: DockContext) -> Motion:
+    """Give way (:func:`~coordinator.docking.motion.give_way`) until latched, or the face has
+    stopped turning (``seat_still_s``, ``seat_still_rad``), or ``seat_relax_max_s``."""
+    p = ctx.profile
+    settled = still(ctx, p.seat_still_s, p.seat_still_rad)
+    yield from give_way(ctx, p.seat_relax_max_s, until=lambda: ctx.latched() or settled())
+
+
+def keeping_turn(origin: np.ndarray, settled: np.ndarray) -> np.ndarray:
+    """``origin``'s position with ``settled``'s orientation: a retry starts where medium
+    range left the face, but turned as the bores had turned it, not back to the twist the
+    stiff press had."""
+    goal = settled.copy()
+    goal[:3, 3] = origin[:3, 3]
+    return goal
