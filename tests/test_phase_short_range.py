@@ -240,3 +240,22 @@ def test_a_retry_keeps_the_settled_turn_at_medium_ranges_end_position() -> None:
     np.testing.assert_allclose(goal[:3, :3], settled[:3, :3])
     assert turn_rad(goal, settled) == pytest.approx(0.0, abs=1e-7)
     assert turn_rad(origin, transform((0, 0, 0), (0.0, 0.1, 0.25))) > 0.04
+
+
+def test_g3_stops_giving_way_once_the_face_sinks_away(rigs) -> None:
+    """A chain that sinks under its own weight when let go (tuning trials 7 and 10 of
+    g3_two_nodes_3d fell off the plate): giving way ends once the face has moved
+    ``seat_drift_m``, though it has not stopped turning."""
+    rig = at_medium_end(rigs, "g3_dock_3d")
+    p = rig.ctx.profile
+    first = rig.ctx.model.mover.module_ids[0]
+    rig.modules.stuck.add(first)            # the base joint sags, not at the drive's command
+    start = rig.ctx.poses()[0][:3, 3].copy()
+
+    def sinking(modules) -> None:
+        modules.angles[first] += math.radians(0.5) * rig.clock.period_s
+
+    took = run_motion(rig, give_way_until_settled(rig.ctx), sinking)
+    moved = float(np.linalg.norm(rig.ctx.poses()[0][:3, 3] - start))
+    assert took < p.seat_relax_max_s
+    assert p.seat_drift_m < moved < p.seat_drift_m + 0.001

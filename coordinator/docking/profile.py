@@ -192,6 +192,10 @@ class DockingProfile:
     last this long (the bores pull it home with a ~2 s time constant) ..."""
     seat_still_rad: float = math.radians(0.1)
     """... (the model tracks the face's turn to 0.15-0.33 degrees rms)."""
+    seat_drift_m: float = 0.002
+    """... or the face moved this far from where it began to give way: it sinks under the
+    chain's weight, not into its seat (tuning trials 7 and 10 of g3_two_nodes_3d fell off
+    the other plate and collapsed when let go up to the cap)."""
     relax_s: float = 1.0
     """After latching: hold where the joints are for this long ..."""
     relax_every_s: float = 0.1
