@@ -242,20 +242,48 @@ def test_a_retry_keeps_the_settled_turn_at_medium_ranges_end_position() -> None:
     assert turn_rad(origin, transform((0, 0, 0), (0.0, 0.1, 0.25))) > 0.04
 
 
-def test_g3_stops_giving_way_once_the_face_sinks_away(rigs) -> None:
-    """A chain that sinks under its own weight when let go (tuning trials 7 and 10 of
-    g3_two_nodes_3d fell off the plate): giving way ends once the face has moved
-    ``seat_drift_m``, though it has not stopped turning."""
+def test_g3_stops_giving_way_once_the_face_backs_off_the_plate(rigs) -> None:
+    """A chain that sinks off the plate under its own weight when let go (tuning trials 7 and
+    10 of g3_two_nodes_3d): giving way ends once the model's gap has grown ``seat_drift_m``,
+    though the face has not stopped turning."""
     rig = at_medium_end(rigs, "g3_dock_3d")
-    p = rig.ctx.profile
-    first = rig.ctx.model.mover.module_ids[0]
-    rig.modules.stuck.add(first)            # the base joint sags, not at the drive's command
-    start = rig.ctx.poses()[0][:3, 3].copy()
+    ctx, p = rig.ctx, rig.ctx.profile
+
+    def gap_with(m: int, d: float) -> float:
+        return float(ctx.model.offset({**ctx.angles, m: ctx.angles[m] + d}, ctx.orientation)[0])
+
+    # The joint that moves the face most along the normal, turned the way that opens the gap.
+    slope = {m: (gap_with(m, 1e-4) - gap_with(m, -1e-4)) / 2e-4 for m in ctx.model.mover.module_ids}
+    joint = max(slope, key=lambda m: abs(slope[m]))
+    rate = math.copysign(0.004, slope[joint]) / slope[joint] * rig.clock.period_s   # 4 mm/s
+    rig.modules.stuck.add(joint)            # not at the drive's command: the weight does it
+    start = float(ctx.model_offset()[0])
 
     def sinking(modules) -> None:
-        modules.angles[first] += math.radians(0.5) * rig.clock.period_s
+        modules.angles[joint] += rate
 
-    took = run_motion(rig, give_way_until_settled(rig.ctx), sinking)
-    moved = float(np.linalg.norm(rig.ctx.poses()[0][:3, 3] - start))
+    took = run_motion(rig, give_way_until_settled(ctx), sinking)
+    backed = float(ctx.model_offset()[0]) - start
     assert took < p.seat_relax_max_s
-    assert p.seat_drift_m < moved < p.seat_drift_m + 0.001
+    assert p.seat_drift_m < backed < p.seat_drift_m + 0.001
+
+
+def test_g3_keeps_giving_way_while_the_plate_seats_closer(rigs) -> None:
+    """A plate going flush closes the gap: that is seating, not sinking away (a bound on any
+    move of the face cut it short on tuning trials 0 and 10 of g3_dock_3d)."""
+    rig = at_medium_end(rigs, "g3_dock_3d")
+    ctx, p = rig.ctx, rig.ctx.profile
+
+    def gap_with(m: int, d: float) -> float:
+        return float(ctx.model.offset({**ctx.angles, m: ctx.angles[m] + d}, ctx.orientation)[0])
+
+    slope = {m: (gap_with(m, 1e-4) - gap_with(m, -1e-4)) / 2e-4 for m in ctx.model.mover.module_ids}
+    joint = max(slope, key=lambda m: abs(slope[m]))
+    rate = -math.copysign(0.004, slope[joint]) / slope[joint] * rig.clock.period_s
+    rig.modules.stuck.add(joint)
+
+    def closing(modules) -> None:
+        modules.angles[joint] += rate
+
+    took = run_motion(rig, give_way_until_settled(ctx), closing)
+    assert took == pytest.approx(p.seat_relax_max_s, abs=0.15)

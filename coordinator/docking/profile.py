@@ -180,22 +180,24 @@ class DockingProfile:
     """Latch reports and IR must agree within this."""
     short_tries: int = 3
     seat_relax_s: float = 2.0
-    """Short range, pressed in but not latched: give way this long to the pins' bores, which
-    pull the plate toward its seat (assumed, not tuned). G2 does the same in the latch phase
-    while the spring closes (``latch.reseat``; tuning trials 31 and 35 of g2_grow_arm)."""
+    """G2's latch phase, while the spring closes: give way this long to the pins' bores, which
+    pull the plate toward its seat (``latch.reseat``; tuning trials 31 and 35 of g2_grow_arm;
+    the length assumed, not tuned). G3 short range: ``seat_relax_max_s``."""
     seat_relax_max_s: float = 8.0
     """G3 short range gives way until the face stops turning (:mod:`coordinator.docking.settle`),
-    at most this long: a limp arm can lift the plate off the face (tuning trial 16 of
-    g3_dock_3d, held 6 s) ..."""
+    at most this long (assumed, not tuned): 2 s left tuning trials 0, 4, 16, 18, 22 and 31 of
+    g3_dock_3d turned in the bores, undocked (they dock giving way until settled) ..."""
     seat_still_s: float = 1.0
     """... stopped: the kinematic model's face turned less than ``seat_still_rad`` over the
     last this long (the bores pull it home with a ~2 s time constant) ..."""
     seat_still_rad: float = math.radians(0.1)
     """... (the model tracks the face's turn to 0.15-0.33 degrees rms)."""
-    seat_drift_m: float = 0.002
-    """... or the face moved this far from where it began to give way: it sinks under the
-    chain's weight, not into its seat (tuning trials 7 and 10 of g3_two_nodes_3d fell off
-    the other plate and collapsed when let go up to the cap)."""
+    seat_drift_m: float = 0.001
+    """... or the kinematic model's gap grew this much since it began to give way: the face
+    sinks off the plate under the chain's weight (tuning trials 7 and 10 of g3_two_nodes_3d
+    backed off 7 mm and collapsed when let go up to the cap). The gap, not any move: a plate
+    seating goes 1-2 mm flush and sideways (a 2 mm bound on any move lost tuning trials 0
+    and 10 of g3_dock_3d)."""
     relax_s: float = 1.0
     """After latching: hold where the joints are for this long ..."""
     relax_every_s: float = 0.1

@@ -44,14 +44,14 @@ def still(ctx: DockContext, window_s: float, within_rad: float) -> Callable[[], 
 
 def give_way_until_settled(ctx: DockContext) -> Motion:
     """Give way (:func:`~coordinator.docking.motion.give_way`) until latched, or the face has
-    stopped turning (``seat_still_s``, ``seat_still_rad``), or has moved ``seat_drift_m``
-    (it sinks under the chain's weight), or ``seat_relax_max_s``."""
+    stopped turning (``seat_still_s``, ``seat_still_rad``), or has backed ``seat_drift_m``
+    off the other plate (it sinks under the chain's weight), or ``seat_relax_max_s``."""
     p = ctx.profile
     settled = still(ctx, p.seat_still_s, p.seat_still_rad)
-    origin = ctx.poses()[0][:3, 3].copy()
+    gap = float(ctx.model_offset()[0])
 
-    def falling() -> bool:      # the chain sinks under its weight instead of seating
-        return float(np.linalg.norm(ctx.poses()[0][:3, 3] - origin)) > p.seat_drift_m
+    def falling() -> bool:      # the chain sinks off the plate under its weight: not seating
+        return float(ctx.model_offset()[0]) - gap > p.seat_drift_m
 
     yield from give_way(ctx, p.seat_relax_max_s,
                         until=lambda: ctx.latched() or falling() or settled())

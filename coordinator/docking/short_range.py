@@ -8,7 +8,9 @@ passive (G3) latch is snapped shut by the press itself, so short range
 presses and wiggles (left/right and yaw, in 3-D also up/down and pitch)
 until latched, each retry from where medium range left the face. Pressed in
 but not latched, it gives way to the pins' bores (which pull the plate toward
-its seat) and presses on straight from where the plate settled.
+its seat) until the face stops turning (:mod:`coordinator.docking.settle`),
+presses on straight from where the plate settled, and a retry keeps the turn
+the plate settled to (the stiff press had held it turned in its bores).
 """
 
 from __future__ import annotations
