@@ -287,3 +287,31 @@ def test_g3_keeps_giving_way_while_the_plate_seats_closer(rigs) -> None:
 
     took = run_motion(rig, give_way_until_settled(ctx), closing)
     assert took == pytest.approx(p.seat_relax_max_s, abs=0.15)
+
+
+def test_g3_a_face_springing_back_out_of_its_press_is_not_sinking_away(rigs) -> None:
+    """Let go 2 mm past contact, the face springs back out to 0.4 mm: the gap grew 2.4 mm,
+    yet only 0.4 past contact, so it gives way on until still (1 mm past where it began cut
+    the give-way short on tuning trials 38, 44 and 54 of g3_dock_3d)."""
+    rig = at_medium_end(rigs, "g3_dock_3d")
+    ctx, p = rig.ctx, rig.ctx.profile
+    rig.modules.place(-0.002)
+    for _ in range(rig.config.state_every_ticks):
+        rig.tick()
+
+    def gap_with(m: int, d: float) -> float:
+        return float(ctx.model.offset({**ctx.angles, m: ctx.angles[m] + d}, ctx.orientation)[0])
+
+    slope = {m: (gap_with(m, 1e-4) - gap_with(m, -1e-4)) / 2e-4 for m in ctx.model.mover.module_ids}
+    joint = max(slope, key=lambda m: abs(slope[m]))
+    rate = math.copysign(0.004, slope[joint]) / slope[joint] * rig.clock.period_s
+    rig.modules.stuck.add(joint)
+    start, ticks = rig.clock.now, round(0.6 / rig.clock.period_s)
+
+    def springing(modules) -> None:         # 4 mm/s out for 0.6 s, then still
+        if rig.clock.now - start < ticks * rig.clock.period_s - 1e-9:
+            modules.angles[joint] += rate
+
+    took = run_motion(rig, give_way_until_settled(ctx), springing)
+    assert 0.0 < float(ctx.model_offset()[0]) < p.seat_drift_m
+    assert took >= 0.6 + p.seat_still_s - 0.15

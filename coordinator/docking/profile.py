@@ -192,12 +192,14 @@ class DockingProfile:
     last this long (the bores pull it home with a ~2 s time constant) ..."""
     seat_still_rad: float = math.radians(0.1)
     """... (the model tracks the face's turn to 0.15-0.33 degrees rms)."""
-    seat_drift_m: float = 0.001
-    """... or the kinematic model's gap grew this much since it began to give way: the face
-    sinks off the plate under the chain's weight (tuning trials 7 and 10 of g3_two_nodes_3d
-    backed off 7 mm and collapsed when let go up to the cap). The gap, not any move: a plate
-    seating goes 1-2 mm flush and sideways (a 2 mm bound on any move lost tuning trials 0
-    and 10 of g3_dock_3d)."""
+    seat_drift_m: float = 0.002
+    """... or the kinematic model's gap grew this much past contact (or past where it began to
+    give way, if further): the face sinks off the plate under the chain's weight (tuning
+    trials 7 and 10 of g3_two_nodes_3d backed off 7 mm and collapsed when let go up to the
+    cap). The gap, not any move: a plate seating goes 1-2 mm flush and sideways (a 2 mm
+    bound on any move lost tuning trials 0 and 10 of g3_dock_3d). Past contact, not past the
+    start: a face let go after a press springs back out of it (1 mm past the start cut the
+    give-way short on tuning trials 38, 44 and 54 of g3_dock_3d)."""
     relax_s: float = 1.0
     """After latching: hold where the joints are for this long ..."""
     relax_every_s: float = 0.1

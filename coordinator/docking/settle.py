@@ -48,7 +48,8 @@ def give_way_until_settled(ctx: DockContext) -> Motion:
     off the other plate (it sinks under the chain's weight), or ``seat_relax_max_s``."""
     p = ctx.profile
     settled = still(ctx, p.seat_still_s, p.seat_still_rad)
-    gap = float(ctx.model_offset()[0])
+    # From contact at the nearest: a face let go after a press springs back that far.
+    gap = max(0.0, float(ctx.model_offset()[0]))
 
     def falling() -> bool:      # the chain sinks off the plate under its weight: not seating
         return float(ctx.model_offset()[0]) - gap > p.seat_drift_m
