@@ -11,7 +11,8 @@ from bus.catalogue import JOINT_COMMAND, LATCH_COMMAND, LATCH_REPORT
 from bus.proto import polybot_pb2 as pb
 from coordinator.docking.phase import Done, Failed
 from coordinator.docking.motion import seek_tilt
-from coordinator.docking.settle import give_way_until_settled, keeping_turn, turn_rad
+from coordinator.docking.settle import (give_way_to_bores, give_way_until_settled, keeping_turn,
+                                        retry_from, turn_rad)
 from coordinator.docking.short_range import ShortRange
 from physics.parts.geometry import invert, transform
 from tests.docking_fakes import Rig, at_medium_end, rigs, run_phase  # noqa: F401 (rigs: a fixture)
@@ -97,12 +98,9 @@ def test_g3_retries_from_where_medium_range_left_it_then_fails_pins_not_seated(r
     p = rig.ctx.profile
     assert result == Failed(pb.REASON_PINS_NOT_SEATED, p.short_tries, p.short_tries)
     goals = rig.bus.ik_goals()
-    # Each retry starts over from there, turned as the plate settled (in the fake, only
-    # by what the joints stopped short of the wiggles' way back).
-    origin = rig.ctx.press_from[0]
-    back = [i for i, g in enumerate(goals) if np.allclose(g[:3, 3], origin[:3, 3], atol=1e-9)]
+    # A planar chain: each retry starts over from exactly there (main's behaviour).
+    back = [i for i, g in enumerate(goals) if np.allclose(g, rig.ctx.press_from[0], atol=1e-9)]
     assert len(back) == p.short_tries - 1
-    assert all(turn_rad(goals[i], origin) < math.radians(0.5) for i in back)
     expected = wiggles(p, planar=True)
     n_press, n_settled = press_steps(rig, rig.ctx.press_from[1]), press_steps(rig, 0.0)
     for start in [-1] + back:
@@ -315,3 +313,41 @@ def test_g3_a_face_springing_back_out_of_its_press_is_not_sinking_away(rigs) -> 
     took = run_motion(rig, give_way_until_settled(ctx), springing)
     assert 0.0 < float(ctx.model_offset()[0]) < p.seat_drift_m
     assert took >= 0.6 + p.seat_still_s - 0.15
+
+
+def turning_last_joint(rig: Rig):
+    """A drift that turns the chain's last joint (not at the drive's command: the bores) at
+    twice the rate the settling test calls still."""
+    p = rig.ctx.profile
+    last = rig.ctx.model.mover.module_ids[-1]
+    rate = 2 * p.seat_still_rad / p.seat_still_s * rig.clock.period_s
+    rig.modules.stuck.add(last)
+
+    def turning(modules) -> None:
+        modules.angles[last] += rate
+
+    return turning
+
+
+@pytest.mark.parametrize("scenario, planar", [("g3_dock_7_1", True), ("g3_dock_3d", False)])
+def test_g3_gives_way_a_fixed_while_when_planar_until_settled_in_3d(rigs, scenario,
+                                                                    planar) -> None:
+    """A planar chain keeps main's fixed give-way (the settling lost tuning trial 14 of
+    g3_dock_7_1 to the time limit); a 3-D one gives way while the face turns, to the cap."""
+    rig = at_medium_end(rigs, scenario)
+    p = rig.ctx.profile
+    assert rig.ctx.planar is planar
+    took = run_motion(rig, give_way_to_bores(rig.ctx), turning_last_joint(rig))
+    assert took == pytest.approx(p.seat_relax_s if planar else p.seat_relax_max_s, abs=0.15)
+
+
+@pytest.mark.parametrize("scenario, planar", [("g3_dock_7_1", True), ("g3_dock_3d", False)])
+def test_g3_retries_from_medium_ranges_end_turned_as_settled_only_in_3d(rigs, scenario,
+                                                                         planar) -> None:
+    rig = at_medium_end(rigs, scenario)
+    origin = transform((0.10, 0.02, 0.30), (0.0, 0.1, 0.2))
+    settled = transform((0.098, 0.021, 0.301), (0.03, 0.12, 0.19))
+    rig.ctx.press_from = origin, 0.001
+    goal = retry_from(rig.ctx, settled)
+    np.testing.assert_allclose(goal, origin if planar else keeping_turn(origin, settled),
+                               atol=1e-12)

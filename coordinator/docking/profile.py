@@ -182,11 +182,14 @@ class DockingProfile:
     seat_relax_s: float = 2.0
     """G2's latch phase, while the spring closes: give way this long to the pins' bores, which
     pull the plate toward its seat (``latch.reseat``; tuning trials 31 and 35 of g2_grow_arm;
-    the length assumed, not tuned). G3 short range: ``seat_relax_max_s``."""
+    the length assumed, not tuned). Planar G3 short range gives way this long too (the
+    settling below lost tuning trial 14 of g3_dock_7_1 to the time limit); 3-D G3:
+    ``seat_relax_max_s``."""
     seat_relax_max_s: float = 8.0
-    """G3 short range gives way until the face stops turning (:mod:`coordinator.docking.settle`),
-    at most this long (assumed, not tuned): 2 s left tuning trials 0, 4, 16, 18, 22 and 31 of
-    g3_dock_3d turned in the bores, undocked (they dock giving way until settled) ..."""
+    """3-D G3 short range gives way until the face stops turning
+    (:mod:`coordinator.docking.settle`), at most this long (assumed, not tuned): 2 s left
+    tuning trials 0, 4, 16, 18, 22 and 31 of g3_dock_3d turned in the bores, undocked (they
+    dock giving way until settled) ..."""
     seat_still_s: float = 1.0
     """... stopped: the kinematic model's face turned less than ``seat_still_rad`` over the
     last this long (the bores pull it home with a ~2 s time constant) ..."""

@@ -7,6 +7,10 @@ the joints are) the bores pull it home over a few seconds, at a rate no fixed
 wait fits; the joint encoders see the face turn (the kinematic model tracks a
 change of the face's angle to a few tenths of a degree), so the face is let
 go until that change stops.
+
+A planar chain keeps the fixed wait (``seat_relax_s``) and retries from
+medium range's end as it was: the settling was measured on 3-D chains only,
+and the longer give-way timed out tuning trial 14 of g3_dock_7_1.
 """
 
 from __future__ import annotations
@@ -56,6 +60,21 @@ def give_way_until_settled(ctx: DockContext) -> Motion:
 
     yield from give_way(ctx, p.seat_relax_max_s,
                         until=lambda: ctx.latched() or falling() or settled())
+
+
+def give_way_to_bores(ctx: DockContext) -> Motion:
+    """A planar chain gives way ``seat_relax_s``; a 3-D one until settled
+    (:func:`give_way_until_settled`)."""
+    if ctx.planar:
+        return give_way(ctx, ctx.profile.seat_relax_s)
+    return give_way_until_settled(ctx)
+
+
+def retry_from(ctx: DockContext, settled: np.ndarray) -> np.ndarray:
+    """Where the next try starts: medium range's end, for a 3-D chain turned as the plate
+    settled (:func:`keeping_turn`), for a planar one as medium range left it."""
+    origin = ctx.press_from[0]
+    return origin if ctx.planar else keeping_turn(origin, settled)
 
 
 def keeping_turn(origin: np.ndarray, settled: np.ndarray) -> np.ndarray:

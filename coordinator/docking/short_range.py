@@ -8,9 +8,10 @@ passive (G3) latch is snapped shut by the press itself, so short range
 presses and wiggles (left/right and yaw, in 3-D also up/down and pitch)
 until latched, each retry from where medium range left the face. Pressed in
 but not latched, it gives way to the pins' bores (which pull the plate toward
-its seat) until the face stops turning (:mod:`coordinator.docking.settle`),
-presses on straight from where the plate settled, and a retry keeps the turn
-the plate settled to (the stiff press had held it turned in its bores).
+its seat) and presses on straight from where the plate settled; a 3-D chain
+gives way until the face stops turning and a retry keeps the turn the plate
+settled to (the stiff press had held it turned in its bores), a planar one
+gives way a fixed while (:mod:`coordinator.docking.settle`).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from bus.proto import polybot_pb2 as pb
 from coordinator.docking.context import DockContext
 from coordinator.docking.motion import move_face, press, wait_latches
 from coordinator.docking.phase import Done, Phase, PhaseFailed, Script
-from coordinator.docking.settle import give_way_until_settled, keeping_turn
+from coordinator.docking.settle import give_way_to_bores, retry_from
 
 
 class ShortRange(Phase):
@@ -56,13 +57,13 @@ class ShortRange(Phase):
                 return Done(pb.METHOD_WIGGLE, f"latched on press {attempt + 1}")
             # Pressed in but not home: let the bores pull the plate to the seat, then
             # press on straight from where it settled.
-            yield from give_way_until_settled(ctx)
-            if ctx.latched():
+            yield from give_way_to_bores(ctx)
+            if not ctx.planar and ctx.latched():     # planar: main's press on, as before
                 return Done(pb.METHOD_WIGGLE, f"latched giving way, press {attempt + 1}")
             settled = ctx.poses()[0]
             yield from press(ctx, settled, 0.0, wiggling=False)
             if ctx.latched():
                 return Done(pb.METHOD_WIGGLE, f"latched after giving way, press {attempt + 1}")
-            # The next try from medium range's end, turned as the bores turned the plate.
-            start = keeping_turn(ctx.press_from[0], settled)
+            # The next try from medium range's end (3-D: turned as the bores turned the plate).
+            start = retry_from(ctx, settled)
         raise PhaseFailed(pb.REASON_PINS_NOT_SEATED, p.short_tries, p.short_tries)
