@@ -351,3 +351,20 @@ def test_g3_retries_from_medium_ranges_end_turned_as_settled_only_in_3d(rigs, sc
     goal = retry_from(rig.ctx, settled)
     np.testing.assert_allclose(goal, origin if planar else keeping_turn(origin, settled),
                                atol=1e-12)
+
+
+def test_g3_stops_the_press_once_its_passive_latch_snaps(rigs) -> None:
+    """Latched at the second of three press steps: the third is never commanded (tuning
+    trial 48 of g3_dock_3d latched at 112 s and pressed on to 119.5 s, its limit 120 s)."""
+    rig = at_medium_end(rigs, "g3_dock_7_1", seated=lambda offset: offset[0] <= -0.002)
+    p = rig.ctx.profile
+    result = run_phase(rig, ShortRange())
+
+    assert result == Done(pb.METHOD_WIGGLE, "latched on press 1")
+    gap = rig.ctx.press_from[1]
+    steps = press_steps(rig, gap)
+    assert steps == 3 and (gap + p.press_m) * 2 / steps > 0.002      # latched at step 2
+    goals = rig.bus.ik_goals()
+    assert len(goals) == 2
+    np.testing.assert_allclose(invert(rig.ctx.press_from[0]) @ goals[-1],
+                               transform(((gap + p.press_m) * 2 / steps, 0.0, 0.0)), atol=1e-9)

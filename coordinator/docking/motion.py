@@ -179,6 +179,17 @@ def give_way(ctx: DockContext, seconds: float,
     ctx.hold(modules)
 
 
+def until_latched(ctx: DockContext, motion: Motion) -> Motion:
+    """Run ``motion`` a control tick at a time, and drop it once the docking faces latch: a
+    passive latch that snaps mid-press needs no more of the press (tuning trial 48 of
+    g3_dock_3d latched at 112 s and pressed on to 119.5 s, its limit 120 s)."""
+    for _ in motion:
+        if ctx.latched():
+            motion.close()
+            return
+        yield
+
+
 def wiggle_offsets(ctx: DockContext) -> list[np.ndarray]:
     """Orthogonal perturbations: left/right and yaw, in 3-D also up/down and pitch, then back."""
     w, a = ctx.profile.wiggle_m, ctx.profile.wiggle_rad

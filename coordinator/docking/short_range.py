@@ -6,7 +6,8 @@ and short range only presses with the latches open: the wiggles come after
 the latches are allowed to close (paper III-D), in the latch phase. A
 passive (G3) latch is snapped shut by the press itself, so short range
 presses and wiggles (left/right and yaw, in 3-D also up/down and pitch)
-until latched, each retry from where medium range left the face. Pressed in
+until latched, each retry from where medium range left the face, and stops
+whatever move it is in once the latch snaps. Pressed in
 but not latched, it gives way to the pins' bores (which pull the plate toward
 its seat) and presses on straight from where the plate settled; a 3-D chain
 gives way until the face stops turning and a retry keeps the turn the plate
@@ -18,7 +19,7 @@ from __future__ import annotations
 
 from bus.proto import polybot_pb2 as pb
 from coordinator.docking.context import DockContext
-from coordinator.docking.motion import move_face, press, wait_latches
+from coordinator.docking.motion import move_face, press, until_latched, wait_latches
 from coordinator.docking.phase import Done, Phase, PhaseFailed, Script
 from coordinator.docking.settle import give_way_to_bores, retry_from
 
@@ -51,17 +52,17 @@ class ShortRange(Phase):
         for attempt in range(p.short_tries):
             ctx.wait_for(pb.REASON_PINS_NOT_SEATED, attempt, p.short_tries)
             if attempt:
-                yield from move_face(ctx, start, required=False)
-            yield from press(ctx, start, ctx.press_from[1])
+                yield from until_latched(ctx, move_face(ctx, start, required=False))
+            yield from until_latched(ctx, press(ctx, start, ctx.press_from[1]))
             if ctx.latched():
                 return Done(pb.METHOD_WIGGLE, f"latched on press {attempt + 1}")
             # Pressed in but not home: let the bores pull the plate to the seat, then
             # press on straight from where it settled.
-            yield from give_way_to_bores(ctx)
-            if not ctx.planar and ctx.latched():     # planar: main's press on, as before
+            yield from until_latched(ctx, give_way_to_bores(ctx))
+            if ctx.latched():
                 return Done(pb.METHOD_WIGGLE, f"latched giving way, press {attempt + 1}")
             settled = ctx.poses()[0]
-            yield from press(ctx, settled, 0.0, wiggling=False)
+            yield from until_latched(ctx, press(ctx, settled, 0.0, wiggling=False))
             if ctx.latched():
                 return Done(pb.METHOD_WIGGLE, f"latched after giving way, press {attempt + 1}")
             # The next try from medium range's end (3-D: turned as the bores turned the plate).
