@@ -240,6 +240,21 @@ def test_a_retry_keeps_the_settled_turn_at_medium_ranges_end_position() -> None:
     assert turn_rad(origin, transform((0, 0, 0), (0.0, 0.1, 0.25))) > 0.04
 
 
+def gap_joint(rig: Rig, speed_m_s: float) -> tuple[int, float]:
+    """The joint that moves the model's face most along the normal, made not to follow its
+    drive (the fake's ``stuck``), and its turn per tick that moves the gap ``speed_m_s``
+    (positive: opens it)."""
+    ctx = rig.ctx
+
+    def gap_with(m: int, d: float) -> float:
+        return float(ctx.model.offset({**ctx.angles, m: ctx.angles[m] + d}, ctx.orientation)[0])
+
+    slope = {m: (gap_with(m, 1e-4) - gap_with(m, -1e-4)) / 2e-4 for m in ctx.model.mover.module_ids}
+    joint = max(slope, key=lambda m: abs(slope[m]))
+    rig.modules.stuck.add(joint)
+    return joint, speed_m_s / slope[joint] * rig.clock.period_s
+
+
 def test_g3_stops_giving_way_once_the_face_backs_off_the_plate(rigs) -> None:
     """A chain that sinks off the plate under its own weight when let go (tuning trials 7 and
     10 of g3_two_nodes_3d): giving way ends once the model's gap has grown ``seat_drift_m``,
@@ -247,14 +262,8 @@ def test_g3_stops_giving_way_once_the_face_backs_off_the_plate(rigs) -> None:
     rig = at_medium_end(rigs, "g3_dock_3d")
     ctx, p = rig.ctx, rig.ctx.profile
 
-    def gap_with(m: int, d: float) -> float:
-        return float(ctx.model.offset({**ctx.angles, m: ctx.angles[m] + d}, ctx.orientation)[0])
-
-    # The joint that moves the face most along the normal, turned the way that opens the gap.
-    slope = {m: (gap_with(m, 1e-4) - gap_with(m, -1e-4)) / 2e-4 for m in ctx.model.mover.module_ids}
-    joint = max(slope, key=lambda m: abs(slope[m]))
-    rate = math.copysign(0.004, slope[joint]) / slope[joint] * rig.clock.period_s   # 4 mm/s
-    rig.modules.stuck.add(joint)            # not at the drive's command: the weight does it
+    # Not at the drive's command: the weight does it, at 4 mm/s off the plate.
+    joint, rate = gap_joint(rig, 0.004)
     start = float(ctx.model_offset()[0])
 
     def sinking(modules) -> None:
@@ -272,13 +281,7 @@ def test_g3_keeps_giving_way_while_the_plate_seats_closer(rigs) -> None:
     rig = at_medium_end(rigs, "g3_dock_3d")
     ctx, p = rig.ctx, rig.ctx.profile
 
-    def gap_with(m: int, d: float) -> float:
-        return float(ctx.model.offset({**ctx.angles, m: ctx.angles[m] + d}, ctx.orientation)[0])
-
-    slope = {m: (gap_with(m, 1e-4) - gap_with(m, -1e-4)) / 2e-4 for m in ctx.model.mover.module_ids}
-    joint = max(slope, key=lambda m: abs(slope[m]))
-    rate = -math.copysign(0.004, slope[joint]) / slope[joint] * rig.clock.period_s
-    rig.modules.stuck.add(joint)
+    joint, rate = gap_joint(rig, -0.004)
 
     def closing(modules) -> None:
         modules.angles[joint] += rate
@@ -297,13 +300,7 @@ def test_g3_a_face_springing_back_out_of_its_press_is_not_sinking_away(rigs) -> 
     for _ in range(rig.config.state_every_ticks):
         rig.tick()
 
-    def gap_with(m: int, d: float) -> float:
-        return float(ctx.model.offset({**ctx.angles, m: ctx.angles[m] + d}, ctx.orientation)[0])
-
-    slope = {m: (gap_with(m, 1e-4) - gap_with(m, -1e-4)) / 2e-4 for m in ctx.model.mover.module_ids}
-    joint = max(slope, key=lambda m: abs(slope[m]))
-    rate = math.copysign(0.004, slope[joint]) / slope[joint] * rig.clock.period_s
-    rig.modules.stuck.add(joint)
+    joint, rate = gap_joint(rig, 0.004)
     start, ticks = rig.clock.now, round(0.6 / rig.clock.period_s)
 
     def springing(modules) -> None:         # 4 mm/s out for 0.6 s, then still
