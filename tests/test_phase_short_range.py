@@ -12,9 +12,9 @@ from bus.proto import polybot_pb2 as pb
 from coordinator.docking.phase import Done, Failed
 from coordinator.docking.motion import seek_tilt
 from coordinator.docking.settle import (give_way_to_bores, give_way_until_settled, keeping_turn,
-                                        retry_from, turn_rad)
+                                        retry_from)
 from coordinator.docking.short_range import ShortRange
-from physics.parts.geometry import invert, transform
+from physics.parts.geometry import invert, rotation_angle, transform
 from tests.docking_fakes import Rig, at_medium_end, rigs, run_phase  # noqa: F401 (rigs: a fixture)
 
 
@@ -212,15 +212,7 @@ def test_g3_gives_way_only_until_the_face_stops_turning(rigs) -> None:
 def test_g3_gives_way_while_the_face_turns_but_no_longer_than_the_cap(rigs) -> None:
     rig = at_medium_end(rigs, "g3_dock_3d")
     p = rig.ctx.profile
-    last = rig.ctx.model.mover.module_ids[-1]
-    rate = 2 * p.seat_still_rad / p.seat_still_s * rig.clock.period_s   # twice the still rate
-
-    rig.modules.stuck.add(last)             # not the drive's doing: the bores turn it
-
-    def turning(modules) -> None:           # steadily, twice as fast as "still"
-        modules.angles[last] += rate
-
-    took = run_motion(rig, give_way_until_settled(rig.ctx), turning)
+    took = run_motion(rig, give_way_until_settled(rig.ctx), turning_last_joint(rig))
     assert took == pytest.approx(p.seat_relax_max_s, abs=0.15)
 
 
@@ -236,8 +228,8 @@ def test_a_retry_keeps_the_settled_turn_at_medium_ranges_end_position() -> None:
     goal = keeping_turn(origin, settled)
     np.testing.assert_allclose(goal[:3, 3], origin[:3, 3])
     np.testing.assert_allclose(goal[:3, :3], settled[:3, :3])
-    assert turn_rad(goal, settled) == pytest.approx(0.0, abs=1e-7)
-    assert turn_rad(origin, transform((0, 0, 0), (0.0, 0.1, 0.25))) > 0.04
+    assert rotation_angle(goal[:3, :3].T @ settled[:3, :3]) == pytest.approx(0.0, abs=1e-7)
+    assert rotation_angle(origin[:3, :3].T @ transform((0, 0, 0), (0.0, 0.1, 0.25))[:3, :3]) > 0.04
 
 
 def gap_joint(rig: Rig, speed_m_s: float) -> tuple[int, float]:

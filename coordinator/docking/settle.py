@@ -15,19 +15,13 @@ and the longer give-way timed out tuning trial 14 of g3_dock_7_1.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 import numpy as np
 
 from coordinator.docking.context import DockContext
 from coordinator.docking.motion import Motion, give_way
-
-
-def turn_rad(a: np.ndarray, b: np.ndarray) -> float:
-    """The angle of the rotation from pose ``a`` to pose ``b`` (any axis), in radians."""
-    r = a[:3, :3].T @ b[:3, :3]
-    return math.acos(max(-1.0, min(1.0, (float(np.trace(r)) - 1.0) / 2.0)))
+from physics.parts.geometry import rotation_angle
 
 
 def still(ctx: DockContext, window_s: float, within_rad: float) -> Callable[[], bool]:
@@ -41,7 +35,7 @@ def still(ctx: DockContext, window_s: float, within_rad: float) -> Callable[[], 
         while len(history) > 1 and history[1][0] <= ctx.now - window_s:
             history.pop(0)
         then, old = history[0]
-        return ctx.now - then >= window_s - 1e-9 and turn_rad(old, pose) < within_rad
+        return ctx.now - then >= window_s - 1e-9 and rotation_angle(old[:3, :3].T @ pose[:3, :3]) < within_rad
 
     return settled
 
