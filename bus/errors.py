@@ -21,6 +21,10 @@ class ScenarioError(PolybotError):
         self.path, self.key, self.problem, self.fix = path, key, problem, fix
         super().__init__(f"{path}: {key}: {problem}; fix: {fix}")
 
+    def __reduce__(self) -> tuple[type, tuple[str, str, str, str]]:
+        # Raised in an eval worker, it crosses back to the parent by pickle.
+        return type(self), (self.path, self.key, self.problem, self.fix)
+
 
 class TransportError(PolybotError):
     """A transport could not be opened or used (unknown backend, bad endpoint)."""
@@ -36,6 +40,9 @@ class MalformedMessage(PolybotError):
         self.topic, self.reason = topic, reason
         super().__init__(f"{topic}: {reason}")
 
+    def __reduce__(self) -> tuple[type, tuple[str, str]]:
+        return type(self), (self.topic, self.reason)
+
 
 class RunError(PolybotError):
     """A run could not start or was aborted (a child died, a timeout passed)."""
@@ -45,10 +52,13 @@ class DiskError(RunError):
     """A run folder could not be written (a full disk, a read-only one, no permission)."""
 
     def __init__(self, path: object, err: OSError, outcome: str = "") -> None:
-        self.path = path
+        self.path, self.err, self.outcome = path, err, outcome
         super().__init__(f"cannot write {path}: {err.strerror or err}"
                          + (f" ({outcome})" if outcome else "")
                          + "; free some space there or pass another --out")
+
+    def __reduce__(self) -> tuple[type, tuple[object, OSError, str]]:
+        return type(self), (self.path, self.err, self.outcome)
 
 
 class LogError(PolybotError):
