@@ -117,6 +117,38 @@ def test_g3_retries_from_where_medium_range_left_it_then_fails_pins_not_seated(r
                                    transform((p.forward_step_m, 0.0, 0.0)), atol=1e-9)
 
 
+def test_g3_in_3d_presses_straight_gives_way_and_presses_on_before_the_tilt_search(rigs) -> None:
+    rig = at_medium_end(rigs, "g3_dock_3d", seated=lambda offset: False,
+                        profile={"short_tries": 1})
+    result = run_phase(rig, ShortRange())
+
+    assert result == Failed(pb.REASON_PINS_NOT_SEATED, 1, 1)
+    p = rig.ctx.profile
+    n_press, n_on = press_steps(rig, rig.ctx.press_from[1]), press_steps(rig, 0.0)
+    goals = relative(rig, rig.ctx.press_from[0])
+    # The straight press: along the normal, untilted, no wiggle ...
+    straight = goals[:n_press]
+    np.testing.assert_allclose([g[:3, :3] for g in straight], [np.eye(3)] * n_press, atol=1e-9)
+    np.testing.assert_allclose([g[1:3, 3] for g in straight], np.zeros((n_press, 2)), atol=1e-9)
+    assert straight[-1][0, 3] == pytest.approx(rig.ctx.press_from[1] + p.press_m, abs=1e-9)
+    # ... pressed on from where it settled, then the press again from medium range's end,
+    # now with the tilt search: its first step is the straight press's first step.
+    on = goals[n_press:n_press + n_on]
+    np.testing.assert_allclose(invert(on[0]) @ on[1], transform((p.forward_step_m, 0, 0)),
+                               atol=1e-9)
+    np.testing.assert_allclose(goals[n_press + n_on], straight[0], atol=1e-9)
+
+
+def test_g3_in_3d_latches_on_the_straight_press_without_a_tilt_search(rigs) -> None:
+    rig = at_medium_end(rigs, "g3_dock_3d", seated=lambda offset: offset[0] <= -0.002)
+    result = run_phase(rig, ShortRange())
+
+    assert result == Done(pb.METHOD_WIGGLE, "latched on press 1, before the tilt search")
+    goals = relative(rig, rig.ctx.press_from[0])
+    assert len(goals) <= press_steps(rig, rig.ctx.press_from[1])
+    np.testing.assert_allclose([g[:3, :3] for g in goals], [np.eye(3)] * len(goals), atol=1e-9)
+
+
 def test_g3_in_3d_wiggles_up_down_and_in_pitch_too(rigs) -> None:
     rig = at_medium_end(rigs, "g3_dock_3d", seated=lambda offset: False,
                         profile={"short_tries": 1})
@@ -126,11 +158,13 @@ def test_g3_in_3d_wiggles_up_down_and_in_pitch_too(rigs) -> None:
     p = rig.ctx.profile
     expected = wiggles(p, planar=False)
     n_press = press_steps(rig, rig.ctx.press_from[1])
+    # The straight press and its press on come first (the test above).
+    straight = n_press + press_steps(rig, 0.0)
     # Between the press and the wiggle, the tilt search (seek_tilt): a light press, then
     # each probe and back. The fake plates never touch, so every probe reaches the same
     # depth as its reference and none is kept: the wiggle is about the untilted press.
     n_seek = 1 + 2 * 4
-    goals = rig.bus.ik_goals()
+    goals = rig.bus.ik_goals()[straight:]
     seek = [invert(rig.ctx.press_from[0]) @ g for g in goals[n_press:n_press + n_seek]]
     a = p.tilt_step_rad
     probes = [transform((0, 0, 0), rpy) for rpy in ((0, a, 0), (0, -a, 0), (0, 0, a), (0, 0, -a))]

@@ -13,9 +13,21 @@ its seat) and presses on straight from where the plate settled; a 3-D chain
 gives way until the face stops turning and a retry keeps the turn the plate
 settled to (the stiff press had held it turned in its bores), a planar one
 gives way a fixed while (:mod:`coordinator.docking.settle`).
+
+In 3-D each try does that twice: first with a straight press alone, then
+with the tilt search and the wiggle (beyond the paper). Most 3-D plates
+seat once given way to the bores, and the tilt search and wiggle before
+the give-way took about 40 of the 120 s a trial has: tuning trials 2 and 5
+of g3_dock_3d and 7 of g3_two_nodes_3d latched pressing on after giving
+way, 42-52 s into short range, and those that ran out of time did so on
+their second try.
 """
 
 from __future__ import annotations
+
+from collections.abc import Generator
+
+import numpy as np
 
 from bus.proto import polybot_pb2 as pb
 from coordinator.docking.context import DockContext
@@ -49,22 +61,37 @@ class ShortRange(Phase):
             return Done(pb.METHOD_INVERSE_KINEMATICS,
                         "pressed past contact with the latches open (G2 is blind here)")
         start = ctx.press_from[0]
+        # 3-D: a straight press first, then one with the tilt search and the wiggle.
+        passes = (True,) if ctx.planar else (False, True)
         for attempt in range(p.short_tries):
             ctx.wait_for(pb.REASON_PINS_NOT_SEATED, attempt, p.short_tries)
             if attempt:
                 yield from until_latched(ctx, move_face(ctx, start, required=False))
-            yield from until_latched(ctx, press(ctx, start, ctx.press_from[1]))
-            if ctx.latched():
-                return Done(pb.METHOD_WIGGLE, f"latched on press {attempt + 1}")
-            # Pressed in but not home: let the bores pull the plate to the seat, then
-            # press on straight from where it settled.
-            yield from until_latched(ctx, give_way_to_bores(ctx))
-            if ctx.latched():
-                return Done(pb.METHOD_WIGGLE, f"latched giving way, press {attempt + 1}")
-            settled = ctx.poses()[0]
-            yield from until_latched(ctx, press(ctx, settled, 0.0, wiggling=False))
-            if ctx.latched():
-                return Done(pb.METHOD_WIGGLE, f"latched after giving way, press {attempt + 1}")
+            for wiggling in passes:
+                how = yield from seat(ctx, start, wiggling)
+                if isinstance(how, str):
+                    tail = "" if wiggling else ", before the tilt search"
+                    return Done(pb.METHOD_WIGGLE, f"latched {how} {attempt + 1}{tail}")
+                settled = how
             # The next try from medium range's end (3-D: turned as the bores turned the plate).
             start = retry_from(ctx, settled)
         raise PhaseFailed(pb.REASON_PINS_NOT_SEATED, p.short_tries, p.short_tries)
+
+
+def seat(ctx: DockContext, start: np.ndarray, wiggling: bool) -> Generator[None, None, str | np.ndarray]:
+    """Press from ``start`` (``wiggling``: with the tilt search and the wiggle), give way to the
+    bores, press on straight from where the plate settled. Returns how it latched ("on
+    press", "giving way, press", "after giving way, press"), or the settled pose if not."""
+    yield from until_latched(ctx, press(ctx, start, ctx.press_from[1], wiggling))
+    if ctx.latched():
+        return "on press"
+    # Pressed in but not home: let the bores pull the plate to the seat, then
+    # press on straight from where it settled.
+    yield from until_latched(ctx, give_way_to_bores(ctx))
+    if ctx.latched():
+        return "giving way, press"
+    settled = ctx.poses()[0]
+    yield from until_latched(ctx, press(ctx, settled, 0.0, wiggling=False))
+    if ctx.latched():
+        return "after giving way, press"
+    return settled
