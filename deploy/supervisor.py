@@ -211,6 +211,18 @@ class Supervisor:
                             self.commanded.get(jt.module_id, initial.get(jt.module_id, 0.0)),
                             math.degrees(jt.angle_rad)) for jt in self.last_truth.joints]
 
+    def _where_and_wait(self, m: pb.MissionStatus, phase: str) -> str:
+        """ " in <phase>, waiting for ...": the phase the reports last started, and what the
+        last status said it waited for; a phase begun since that status (one comes a
+        second) is named with the wait of the one before it."""
+        started = self.phases[-1]["name"] if self.phases else ""
+        wait = describe_wait(m.reason, m.value, m.limit)
+        if started and phase and started != phase:
+            return (f" in {started.replace('_', ' ')}, which had just begun; "
+                    f"{phase.replace('_', ' ')} was {wait}")
+        current = started or phase
+        return (f" in {current.replace('_', ' ')}" if current else "") + ", " + wait
+
     def mission_check(self) -> Check:
         """The coordinator's own verdict; a failure says where, why and with what figure."""
         state = self.mission.state if self.mission else pb.MISSION_UNKNOWN
@@ -224,14 +236,11 @@ class Supervisor:
             detail = "the coordinator never reported on the mission"
         elif state == pb.MISSION_FAILED:
             detail = where + describe(m.reason, m.value, m.limit)
-        elif self.status is not None and self.status.detail == "max_duration_s reached":
-            detail = (f"max_duration_s ({self.scenario.time.max_duration_s:g} s) reached"
-                      + (f" in {phase.replace('_', ' ')}" if phase else "") + ", "
-                      + describe_wait(m.reason, m.value, m.limit))
         else:
-            detail = (f"the run ended with the mission still {MISSION_NAMES[state]}"
-                      + (f" in {phase.replace('_', ' ')}" if phase else "") + ", "
-                      + describe_wait(m.reason, m.value, m.limit))
+            ended = (f"max_duration_s ({self.scenario.time.max_duration_s:g} s) reached"
+                     if self.status is not None and self.status.detail == "max_duration_s reached"
+                     else f"the run ended with the mission still {MISSION_NAMES[state]}")
+            detail = ended + self._where_and_wait(m, phase)
         figures = {"state": MISSION_NAMES[state]}
         if m is not None and m.reason:
             figures.update(reason=reason_name(m.reason), value=round(m.value, 3),

@@ -235,3 +235,22 @@ def test_a_run_stopped_by_max_duration_says_the_phase_and_the_wait() -> None:
     assert not c.ok
     assert c.detail == ("max_duration_s (90 s) reached in short range, waiting for the joints to "
                         "reach their targets (worst joint 12.50° off, tolerance 0.25°)")
+
+
+def test_a_run_stopped_just_after_a_phase_began_names_it_and_the_wait_before_it() -> None:
+    """The latch phase began under a second before the limit, after the last MissionStatus
+    (one a second) came from short range (held-out trial 55 of g3_dock_3d said "in short
+    range" though its failed phase was the latch)."""
+    sup = Supervisor(FakeNode(), GROW)  # type: ignore[arg-type]
+    sup.mission = pb.MissionStatus(epoch=1, state=pb.MISSION_RUNNING, phase=pb.SHORT_RANGE,
+                                   reason=pb.REASON_JOINTS_STALLED, value=12.5, limit=0.25)
+    sup.status = pb.SimStatus(detail="max_duration_s reached")
+    for phase, event, t in ((pb.SHORT_RANGE, pb.PHASE_STARTED, 20.0),
+                            (pb.SHORT_RANGE, pb.PHASE_ENDED, 89.6),
+                            (pb.LATCH, pb.PHASE_STARTED, 89.6)):
+        sup._on_phase(pb.PhaseReport(header=pb.Header(stamp_ns=int(t * 1e9)), epoch=1,
+                                     phase=phase, event=event, ok=True), "")
+    c = sup.mission_check()
+    assert c.detail == ("max_duration_s (90 s) reached in latch, which had just begun; short "
+                        "range was waiting for the joints to reach their targets (worst joint "
+                        "12.50° off, tolerance 0.25°)")
