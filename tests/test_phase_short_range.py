@@ -117,12 +117,16 @@ def test_g3_retries_from_where_medium_range_left_it_then_fails_pins_not_seated(r
                                    transform((p.forward_step_m, 0.0, 0.0)), atol=1e-9)
 
 
-def test_g3_in_3d_presses_straight_gives_way_and_presses_on_before_the_tilt_search(rigs) -> None:
+def one_unseated_try_in_3d(rigs) -> Rig:
+    """A 3-D rig whose pins never seat, run through one try of short range to its failure."""
     rig = at_medium_end(rigs, "g3_dock_3d", seated=lambda offset: False,
                         profile={"short_tries": 1})
-    result = run_phase(rig, ShortRange())
+    assert run_phase(rig, ShortRange()) == Failed(pb.REASON_PINS_NOT_SEATED, 1, 1)
+    return rig
 
-    assert result == Failed(pb.REASON_PINS_NOT_SEATED, 1, 1)
+
+def test_g3_in_3d_presses_straight_gives_way_and_presses_on_before_the_tilt_search(rigs) -> None:
+    rig = one_unseated_try_in_3d(rigs)
     p = rig.ctx.profile
     n_press, n_on = press_steps(rig, rig.ctx.press_from[1]), press_steps(rig, 0.0)
     goals = relative(rig, rig.ctx.press_from[0])
@@ -150,11 +154,7 @@ def test_g3_in_3d_latches_on_the_straight_press_without_a_tilt_search(rigs) -> N
 
 
 def test_g3_in_3d_wiggles_up_down_and_in_pitch_too(rigs) -> None:
-    rig = at_medium_end(rigs, "g3_dock_3d", seated=lambda offset: False,
-                        profile={"short_tries": 1})
-    result = run_phase(rig, ShortRange())
-
-    assert result == Failed(pb.REASON_PINS_NOT_SEATED, 1, 1)
+    rig = one_unseated_try_in_3d(rigs)
     p = rig.ctx.profile
     expected = wiggles(p, planar=False)
     n_press = press_steps(rig, rig.ctx.press_from[1])
