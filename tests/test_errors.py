@@ -11,7 +11,8 @@ from bus.errors import (DiskError, LogError, MalformedMessage, PolybotError, Run
                         ScenarioError, TransportError)
 
 SAMPLES: list[PolybotError] = [
-    ScenarioError("scenarios/x.toml", "robot.segments", "must be at least 2", "set it to 2 or more"),
+    ScenarioError("scenarios/x.toml", "robot.segments", "must be at least 2",
+                  "set it to 2 or more"),
     MalformedMessage("polybot/v1/robot/joint/3", "angle_rad is NaN"),
     DiskError("runs/x", OSError(28, "No space left on device"), "the log is kept"),
     TransportError("unknown transport 'x'; use local or zenoh"),

@@ -78,7 +78,8 @@ class ShortRange(Phase):
         raise PhaseFailed(pb.REASON_PINS_NOT_SEATED, p.short_tries, p.short_tries)
 
 
-def seat(ctx: DockContext, start: np.ndarray, wiggling: bool) -> Generator[None, None, str | np.ndarray]:
+def seat(ctx: DockContext, start: np.ndarray,
+         wiggling: bool) -> Generator[None, None, str | np.ndarray]:
     """Press from ``start`` (``wiggling``: with the tilt search and the wiggle), give way to the
     bores, press on straight from where the plate settled. Returns how it latched ("on
     press", "giving way, press", "after giving way, press"), or the settled pose if not."""
