@@ -263,7 +263,8 @@ def test_a_retry_keeps_the_settled_turn_at_medium_ranges_end_position() -> None:
     np.testing.assert_allclose(goal[:3, 3], origin[:3, 3])
     np.testing.assert_allclose(goal[:3, :3], settled[:3, :3])
     assert rotation_angle(goal[:3, :3].T @ settled[:3, :3]) == pytest.approx(0.0, abs=1e-7)
-    assert rotation_angle(origin[:3, :3].T @ transform((0, 0, 0), (0.0, 0.1, 0.25))[:3, :3]) > 0.04
+    other = transform((0, 0, 0), (0.0, 0.1, 0.25))
+    assert rotation_angle(origin[:3, :3].T @ other[:3, :3]) > 0.04
 
 
 def gap_joint(rig: Rig, speed_m_s: float) -> tuple[int, float]:

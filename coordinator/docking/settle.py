@@ -35,7 +35,9 @@ def still(ctx: DockContext, window_s: float, within_rad: float) -> Callable[[], 
         while len(history) > 1 and history[1][0] <= ctx.now - window_s:
             history.pop(0)
         then, old = history[0]
-        return ctx.now - then >= window_s - 1e-9 and rotation_angle(old[:3, :3].T @ pose[:3, :3]) < within_rad
+        if ctx.now - then < window_s - 1e-9:
+            return False
+        return rotation_angle(old[:3, :3].T @ pose[:3, :3]) < within_rad
 
     return settled
 

@@ -68,31 +68,31 @@ class ShortRange(Phase):
             if attempt:
                 yield from until_latched(ctx, move_face(ctx, start, required=False))
             for wiggling in passes:
-                how = yield from seat(ctx, start, wiggling)
-                if isinstance(how, str):
-                    tail = "" if wiggling else ", before the tilt search"
-                    return Done(pb.METHOD_WIGGLE, f"latched {how} {attempt + 1}{tail}")
-                settled = how
+                label = f"press {attempt + 1}" + ("" if wiggling else ", before the tilt search")
+                seated = yield from seat(ctx, start, wiggling, label)
+                if isinstance(seated, Done):
+                    return seated
+                settled = seated
             # The next try from medium range's end (3-D: turned as the bores turned the plate).
             start = retry_from(ctx, settled)
         raise PhaseFailed(pb.REASON_PINS_NOT_SEATED, p.short_tries, p.short_tries)
 
 
-def seat(ctx: DockContext, start: np.ndarray,
-         wiggling: bool) -> Generator[None, None, str | np.ndarray]:
+def seat(ctx: DockContext, start: np.ndarray, wiggling: bool,
+         label: str) -> Generator[None, None, Done | np.ndarray]:
     """Press from ``start`` (``wiggling``: with the tilt search and the wiggle), give way to the
-    bores, press on straight from where the plate settled. Returns how it latched ("on
-    press", "giving way, press", "after giving way, press"), or the settled pose if not."""
+    bores, press on straight from where the plate settled. Returns the phase's ``Done`` once
+    latched (``label`` names the press in it), or the settled pose if not."""
     yield from until_latched(ctx, press(ctx, start, ctx.press_from[1], wiggling))
     if ctx.latched():
-        return "on press"
+        return Done(pb.METHOD_WIGGLE, f"latched on {label}")
     # Pressed in but not home: let the bores pull the plate to the seat, then
     # press on straight from where it settled.
     yield from until_latched(ctx, give_way_to_bores(ctx))
     if ctx.latched():
-        return "giving way, press"
+        return Done(pb.METHOD_WIGGLE, f"latched giving way, {label}")
     settled = ctx.poses()[0]
     yield from until_latched(ctx, press(ctx, settled, 0.0, wiggling=False))
     if ctx.latched():
-        return "after giving way, press"
+        return Done(pb.METHOD_WIGGLE, f"latched after giving way, {label}")
     return settled
