@@ -10,7 +10,7 @@ import pytest
 from bus.catalogue import JOINT_COMMAND, LATCH_COMMAND, LATCH_REPORT
 from bus.proto import polybot_pb2 as pb
 from coordinator.docking.phase import Done, Failed
-from coordinator.docking.motion import seek_tilt
+from coordinator.docking.press import press, push_along, seek_tilt
 from coordinator.docking.settle import (give_way_to_bores, give_way_until_settled, keeping_turn,
                                         retry_from)
 from coordinator.docking.short_range import ShortRange
@@ -392,3 +392,55 @@ def test_g3_stops_the_press_once_its_passive_latch_snaps(rigs) -> None:
     assert len(goals) == 2
     np.testing.assert_allclose(invert(rig.ctx.press_from[0]) @ goals[-1],
                                transform(((gap + p.press_m) * 2 / steps, 0.0, 0.0)), atol=1e-9)
+
+
+def blocked_motion(jacobian: np.ndarray, normal: np.ndarray, turn: np.ndarray) -> np.ndarray:
+    """The face's motion (linear, angular) when joints with equal position loops are sent
+    ``turn`` from where they rest and the face is blocked along ``normal``: the nearest
+    joint-space point the contact allows (linearised)."""
+    row = normal @ jacobian[:3]
+    rest = turn - row * float(row @ turn) / float(row @ row)
+    return jacobian @ rest
+
+
+def test_a_push_along_jacobian_transpose_presses_a_blocked_face_without_sliding_or_turning(
+        rigs) -> None:
+    rig = at_medium_end(rigs, "g3_two_nodes_3d")
+    ctx = rig.ctx
+    chain = ctx.model.mover
+    theta = np.array(ctx.theta(chain))
+    t_m = ctx.poses()[0]
+    normal, depth = t_m[:3, 0], 0.006
+    held = ctx.held_targets()
+    run_motion(rig, push_along(ctx, held, normal, depth))
+
+    sent = {c.target_module: c.angle_rad for c in rig.bus.sent(JOINT_COMMAND)}
+    turn = np.array([sent[m] - held[m] for m in chain.module_ids])
+    jac = chain.jacobian(theta)
+    # Unblocked, the face goes ``depth`` along the normal (to first order) ...
+    assert float(normal @ jac[:3] @ turn) == pytest.approx(depth, rel=1e-6)
+    # ... blocked, it neither slides nor turns; an IK goal as deep does both.
+    assert np.abs(blocked_motion(jac, normal, turn)).max() < 1e-6
+    ik_turn = np.linalg.lstsq(jac, np.concatenate([normal * depth, np.zeros(3)]), rcond=None)[0]
+    ik_rest = blocked_motion(jac, normal, ik_turn)
+    assert max(np.linalg.norm(ik_rest[:3]), 0.02 * np.linalg.norm(ik_rest[3:])) > 1e-4
+
+
+def test_a_3d_press_once_blocked_pushes_the_rest_instead_of_aiming_further_in(rigs) -> None:
+    rig = at_medium_end(rigs, "g3_dock_3d", seated=lambda offset: False,
+                        blocks=lambda offset: offset[0] < -0.0005)
+    ctx = rig.ctx
+    t_m, gap = ctx.poses()[0], ctx.press_from[1] if ctx.press_from else 0.001
+    run_motion(rig, press(ctx, t_m, gap, wiggling=False))
+
+    p = ctx.profile
+    # The first step is the only IK goal: the face stopped short of it, and the rest of the
+    # press went to the joints as one push.
+    goals = [invert(t_m) @ g for g in rig.bus.ik_goals()]
+    assert len(goals) == 1 < press_steps(rig, gap)
+    np.testing.assert_allclose(ctx.pressed_at, t_m @ transform((gap + p.press_m, 0, 0)),
+                               atol=1e-12)
+    chain = ctx.model.mover
+    last = {c.target_module: c for c in rig.bus.sent(JOINT_COMMAND)}
+    speeds = [last[m].max_speed_rad_s for m in chain.module_ids]
+    assert max(speeds) == pytest.approx(p.small_speed_rad_s) and min(speeds) < max(speeds)

@@ -116,6 +116,10 @@ class DockContext:
     def theta(self, chain: DHChain) -> list[float]:
         return self.model.theta(chain, self.angles)
 
+    def held_targets(self) -> dict[int, float]:
+        """Every sensed joint's target as its last joint state reported it (angle plus lag)."""
+        return {m: a + self.lag.get(m, 0.0) for m, a in self.angles.items()}
+
     def latched(self) -> bool:
         return any(self.latches.get(f) == pb.LATCH_LATCHED for f in self.faces)
 

@@ -17,9 +17,9 @@ from __future__ import annotations
 
 from bus.proto import polybot_pb2 as pb
 from coordinator.docking.context import DockContext
-from coordinator.docking.motion import (Motion, give_way, move_face, press, wait_latches,
-                                        wiggle)
+from coordinator.docking.motion import Motion, give_way, move_face, wait_latches
 from coordinator.docking.phase import Done, Phase, PhaseFailed, Script
+from coordinator.docking.press import press, wiggle
 
 
 def confirmed(ctx: DockContext) -> bool:

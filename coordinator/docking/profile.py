@@ -160,7 +160,7 @@ class DockingProfile:
     # -- short range and latching
     wiggle_rad: float = math.radians(1.5)
     tilt_step_rad: float = math.radians(1.5)
-    """3-D short range, pressed but not latched (:func:`coordinator.docking.motion.seek_tilt`):
+    """3-D short range, pressed but not latched (:func:`coordinator.docking.press.seek_tilt`):
     the press is tilted this much each way about the two in-face axes ..."""
     tilt_preload_m: float = 0.001
     """... pressed this far past where the face stopped (not the full press) ..."""

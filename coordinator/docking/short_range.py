@@ -14,6 +14,13 @@ gives way until the face stops turning and a retry keeps the turn the plate
 settled to (the stiff press had held it turned in its bores), a planar one
 gives way a fixed while (:mod:`coordinator.docking.settle`).
 
+In 3-D a press, once the face is blocked, pushes the rest of its depth as a
+force along the normal rather than aiming at a pose past the other plate
+(:func:`~coordinator.docking.press.push_along`): the pose-aimed press slid
+and twisted the plate out of reach of its bores (beyond the paper; on tuning
+trials 0-127 g3_two_nodes_3d went from 109 to 125 docked, g3_dock_3d from 118
+to 121).
+
 In 3-D each try does that twice: first with a straight press alone, then
 with the tilt search and the wiggle (beyond the paper). Most 3-D plates
 seat once given way to the bores, and the tilt search and wiggle before
@@ -31,8 +38,9 @@ import numpy as np
 
 from bus.proto import polybot_pb2 as pb
 from coordinator.docking.context import DockContext
-from coordinator.docking.motion import move_face, press, until_latched, wait_latches
+from coordinator.docking.motion import move_face, until_latched, wait_latches
 from coordinator.docking.phase import Done, Phase, PhaseFailed, Script
+from coordinator.docking.press import press
 from coordinator.docking.settle import give_way_to_bores, retry_from
 
 
