@@ -96,6 +96,15 @@ def local_nodes(n: int, robot: str = "t") -> Iterator[list[Node]]:
 # Whole runs cost seconds each: the tests that only read a run share these.
 GROW = str(SCENARIOS / "g2_grow_arm.toml")
 LOOP = str(SCENARIOS / "loop_close.toml")
+SHARED_RUNS = frozenset({"grow_run", "grow_local_run", "loop_runs", "quick_eval"})
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """A test that reads one of the shared whole runs is slow: ``-m "not slow"`` skips the
+    runs themselves, not only the tests that start their own."""
+    for item in items:
+        if SHARED_RUNS & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)
 
 
 @pytest.fixture(scope="session")

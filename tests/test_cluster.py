@@ -31,6 +31,7 @@ def _trials(folder: Path) -> list[dict]:
     return [json.loads(p.read_text()) for p in sorted((folder / "trials").glob("*/summary.json"))]
 
 
+@pytest.mark.slow
 def test_ray_trials_match_the_local_pool(tmp_path: Path) -> None:
     """`polybot eval --cluster ray` (a local Ray of 2 CPUs) gives the local pool's trials."""
     pytest.importorskip("ray", reason="Ray is not installed (pip install 'polybot[cluster]')")

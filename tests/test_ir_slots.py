@@ -96,6 +96,7 @@ def test_without_sync_drifting_clocks_make_slots_overlap() -> None:
     assert not any(s.overlap for s in sets if s.header.stamp_ns / 1e9 < 0.5 * expected_s)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [5])   # clocks 58 ppm apart
 def test_periodic_sync_keeps_slots_apart_for_ten_sim_minutes(seed: int) -> None:
     sets = run_slots(seed=seed, duration_s=600.0, sync_every_s=1.0)

@@ -57,6 +57,7 @@ def test_the_growth_law_fit_recovers_a_power() -> None:
     assert fit["exponent"] == 1.5 and fit["a_mm"] == 0.2
 
 
+@pytest.mark.slow
 def test_long_range_error_grows_with_the_chain_and_wiggles_help() -> None:
     short, long = long_range_error(4, True, 4), long_range_error(24, True, 4)
     assert short["ik_converged"] == long["ik_converged"] == 4
@@ -66,6 +67,7 @@ def test_long_range_error_grows_with_the_chain_and_wiggles_help() -> None:
     assert edge["wiggle_after_close"] > edge["single"] + 0.3
 
 
+@pytest.mark.slow
 def test_the_quick_paper_run_writes_every_row(tmp_path: Path) -> None:
     readme = tmp_path / "README.md"
     readme.write_text(f"# x\n\nbefore\n{BEGIN}\nold table\n{END}\nafter\n")

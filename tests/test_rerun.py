@@ -39,6 +39,7 @@ def test_every_module_of_a_g3_run_reruns_identically(loop_runs) -> None:
         assert result.identical, result.divergence and result.divergence.describe()
 
 
+@pytest.mark.slow
 def test_a_run_over_can_reruns_identically(tmp_path: Path) -> None:
     """The robot bus on CAN (python-can-remote, lockstep): the feed counts the module's
     frames, feeds it its own frames as the bus gave them back, and compares what it sent as

@@ -23,6 +23,8 @@ from bus.transport import open_transport
 from bus.zenoh_config import ZenohSettings
 from tests.conftest import ROOT, SCENARIOS, TEST_SCENARIOS, polybot_cmd, run_polybot
 
+pytestmark = pytest.mark.slow     # every test here starts a whole run over Zenoh
+
 GROW = str(SCENARIOS / "g2_grow_arm.toml")
 LONG = str(TEST_SCENARIOS / "long_hold.toml")
 
