@@ -430,7 +430,7 @@ def test_a_3d_press_once_blocked_pushes_the_rest_instead_of_aiming_further_in(ri
     rig = at_medium_end(rigs, "g3_dock_3d", seated=lambda offset: False,
                         blocks=lambda offset: offset[0] < -0.0005)
     ctx = rig.ctx
-    t_m, gap = ctx.poses()[0], ctx.press_from[1] if ctx.press_from else 0.001
+    t_m, gap = ctx.poses()[0], 0.0        # pressed from where it is, as after giving way
     run_motion(rig, press(ctx, t_m, gap, wiggling=False))
 
     p = ctx.profile
