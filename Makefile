@@ -20,7 +20,7 @@ demo: $(STAMP)
 	$(VENV)/bin/polybot run scenarios/g2_grow_arm.toml --transport zenoh --out runs/demo
 
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2 --dist loadgroup
 
 bench: $(STAMP)
 	$(PY) bench/speed_goals.py

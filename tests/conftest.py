@@ -101,10 +101,19 @@ SHARED_RUNS = frozenset({"grow_run", "grow_local_run", "loop_runs", "quick_eval"
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """A test that reads one of the shared whole runs is slow: ``-m "not slow"`` skips the
-    runs themselves, not only the tests that start their own."""
+    runs themselves, not only the tests that start their own.
+
+    Each test also gets an ``xdist_group`` for ``pytest -n 2 --dist loadgroup`` (``make
+    test``): its file, so that a module's fixtures are built once; or, for every file that
+    reads a shared run, one group, so that each shared run is built once, not once a worker.
+    """
+    sharing = {item.path for item in items
+               if SHARED_RUNS & set(getattr(item, "fixturenames", ()))}
     for item in items:
         if SHARED_RUNS & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.slow)
+        group = "shared-runs" if item.path in sharing else item.path.stem
+        item.add_marker(pytest.mark.xdist_group(group))
 
 
 @pytest.fixture(scope="session")
