@@ -25,6 +25,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(PY) bench/speed_goals.py
 	$(PY) bench/realtime_factor.py
+	$(PY) bench/transport_floor.py
 	$(PY) bench/physics_tick.py
 	$(PY) bench/hardware_figures.py
 	$(PY) bench/ik.py

@@ -85,9 +85,9 @@ def run_case(n: int, sim_s: float, ir: bool) -> dict:
 
         step = mujoco.mj_step
 
-        def counted_step(m, d):
+        def counted_step(m, d, nstep=1):   # the server steps a tick's substeps in one call
             t0 = time.perf_counter()
-            step(m, d)
+            step(m, d, nstep)
             mj_time[0] += time.perf_counter() - t0
 
         mujoco.mj_step = counted_step

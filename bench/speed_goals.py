@@ -55,6 +55,7 @@ CHAIN_SIM_S = 10.0
 ROUND_TRIPS = 300
 SAVED = ROOT / "runs" / "bench" / "speed_goals.json"
 BEGIN, END = "<!-- speed:begin -->", "<!-- speed:end -->"
+CHAIN_GOALS_RTF = {7: 10.0, 24: 3.0, 100: 1.0}   # segments -> real-time factor over Zenoh
 
 
 def mujoco_alone_rtf(scenario: Scenario, sim_s: float = 10.0) -> float:
@@ -231,9 +232,8 @@ def goals(args: argparse.Namespace) -> dict[str, tuple[str, Callable[[Path], dic
         "demo_local": ("docking demo (g2_grow_arm) over local", rtf_goal("demo_local", DEMO,
                                                                          "local", 30.0)),
         "g3_zenoh": ("g3_dock_7_1 over zenoh", rtf_goal("g3_zenoh", G3, "zenoh", 8.0)),
-        "chain7": ("realtime_factor chain, 7 segments, zenoh", chain_goal(7, 10.0)),
-        "chain24": ("realtime_factor chain, 24 segments, zenoh", chain_goal(24, 3.0)),
-        "chain100": ("realtime_factor chain, 100 segments, zenoh", chain_goal(100, 1.0)),
+        **{f"chain{n}": (f"realtime_factor chain, {n} segments, zenoh", chain_goal(n, rtf))
+           for n, rtf in CHAIN_GOALS_RTF.items()},
         "eval": (f"polybot eval g2_grow_arm, {args.eval_trials} trials, {args.jobs} workers",
                  eval_goal(args.eval_trials, args.jobs, 120.0 * args.eval_trials / 100)),
         "latency": ("IR sample set to joint command over zenoh", latency_goal),
