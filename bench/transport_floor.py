@@ -49,9 +49,11 @@ from bus.zenoh_config import ZenohSettings, free_port, loopback_endpoint  # noqa
 
 ROOT_KEY = "floor"
 STATE_EVERY_TICKS = 5           # bus/flash.py: FirmwareConfig.state_every_ticks
-FRAME_BYTES_PER_MODULE = 70     # a SenseFrame's part per module, about
-DRIVE_BYTES = 60
-STATE_BYTES = 40
+# the mean sizes in the demo's log (g2_grow_arm over Zenoh): a SenseFrame of 7 modules
+# 386 B, a Drive 112 B, a JointState 27 B
+FRAME_BYTES_PER_MODULE = 55
+DRIVE_BYTES = 112
+STATE_BYTES = 27
 
 
 def _client(endpoint: str):  # noqa: ANN202 - a bus.transport.Transport
