@@ -7,8 +7,9 @@ command) into a temporary folder. The recorded rate is the log's messages
 over the demo's own wall time (the stricter of the two rates: the demo runs
 faster than real time). Then ``polybot replay --max --connect`` republishes
 the log to a plain Zenoh router here that counts what it receives; the
-replay's rate is the messages the subscriber got over the time from the
-first to the last. Goal (issue 12): at least 10x the recorded rate.
+replay's rate is the logged messages the subscriber got over the time from
+the first to the last (the replay's own ``sim/clock`` is counted apart, as
+the log has none). Goal (issue 12): at least 10x the recorded rate.
 """
 
 from __future__ import annotations
@@ -59,11 +60,15 @@ def main() -> None:
         recorded_rate = len(logged) / summary["wall_time_s"]
         endpoint = loopback_endpoint(free_port())
         times: list[float] = []
+        clocks = [0]
         lock = threading.Lock()
 
         def on_sample(sample: zenoh.Sample) -> None:
             with lock:
-                times.append(time.perf_counter())
+                if str(sample.key_expr).endswith("/sim/clock"):
+                    clocks[0] += 1
+                else:
+                    times.append(time.perf_counter())
 
         session = zenoh.open(build_config(ZenohSettings(mode="router", listen=(endpoint,))))
         try:
@@ -87,7 +92,7 @@ def main() -> None:
         "recorded_rate_per_sim_s": round(len(logged) / summary["sim_time_s"]),
         "replay_sent": sent, "replay_send_s": send_s,
         "replay_sent_per_s": round(sent / send_s) if send_s else None,
-        "subscriber_received": len(times),
+        "subscriber_received": len(times), "subscriber_received_clocks": clocks[0],
         "subscriber_rate_per_s": round(received_rate),
         "factor_over_recorded": round(received_rate / recorded_rate, 1),
         "goal_factor": GOAL_FACTOR, "met": received_rate >= GOAL_FACTOR * recorded_rate,
