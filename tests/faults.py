@@ -11,6 +11,7 @@ which the README's "Faults it survives" table is built from.
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import re
@@ -41,12 +42,18 @@ def figure(key: str, *, fault: str, detected: str, outcome: str, command: str,
     values = dict(fault=fault, detected=detected, outcome=outcome, command=command, **values)
     print(f"FAULT {key}: " + ", ".join(f"{k} {v}" for k, v in values.items()))
     FIGURES.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        known = json.loads(FIGURES.read_text())
-    except (OSError, ValueError):
-        known = {}
-    known[key] = {**values, "measured": time.strftime("%Y-%m-%d %H:%M:%S")}
-    FIGURES.write_text(json.dumps(known, indent=1, sort_keys=True) + "\n")
+    # make test's xdist workers record figures side by side: one merge at a time, and a
+    # reader never sees a half-written file
+    with open(FIGURES.with_name(FIGURES.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            known = json.loads(FIGURES.read_text())
+        except (OSError, ValueError):
+            known = {}
+        known[key] = {**values, "measured": time.strftime("%Y-%m-%d %H:%M:%S")}
+        partial = FIGURES.with_name(f"{FIGURES.name}.{os.getpid()}.partial")
+        partial.write_text(json.dumps(known, indent=1, sort_keys=True) + "\n")
+        partial.replace(FIGURES)
 
 
 TABLE_KEYS = ("sigkill_module_medium_range", "sigkill_module_continue", "sigstop_module_2s",
