@@ -131,9 +131,10 @@ def slot_figures(seed: int = 5, sim_s: float = 30.0) -> dict:
     channel = uuid.uuid4().hex
     nodes = [Node(open_transport("local", channel=channel), sc.robot, i) for i in range(4)]
     overlaps: list[float] = []
-    # The bench plays the coordinator's part with the coordinator's (module 1's) identity:
-    # firmware acts only on its term's coordinator.
-    driver = Node(nodes[3].transport, sc.robot, 1, name="bench coordinator")
+    # The bench plays the coordinator's part on the coordinator's (module 1's) own node:
+    # firmware acts only on its term's coordinator, and another node sending in module 1's
+    # name would be refused by module 1 as an impostor (its slot never assigned).
+    driver = nodes[1]
     try:
         driver.subscribe(IR_SAMPLES, lambda m, k: overlaps.append(m.header.stamp_ns / 1e9)
                          if m.overlap else None)

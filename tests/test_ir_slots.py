@@ -102,3 +102,20 @@ def test_periodic_sync_keeps_slots_apart_for_ten_sim_minutes(seed: int) -> None:
     sets = run_slots(seed=seed, duration_s=600.0, sync_every_s=1.0)
     assert len(sets) > 2 * 600 / (CYCLE_NS / 1e9) * 0.9
     assert not any(s.overlap for s in sets)
+
+
+def test_the_benchmark_behind_the_readmes_overlap_figure_sees_the_overlap() -> None:
+    """``bench/hardware_figures.py`` plays the coordinator as this file's tests do: a driver
+    in module 1's name but on another node was refused, its slot never given, no overlap."""
+    import importlib.util
+
+    from tests.conftest import ROOT
+
+    spec = importlib.util.spec_from_file_location("hardware_figures",
+                                                  ROOT / "bench" / "hardware_figures.py")
+    assert spec is not None and spec.loader is not None
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    figures = bench.slot_figures(sim_s=6.0)
+    assert figures["first_overlap_without_resync_s"] is not None
+    assert 1.0 < figures["first_overlap_without_resync_s"] < 6.0
