@@ -32,7 +32,7 @@ from bus.can.settings import CanSettings  # noqa: E402
 from bus.catalogue import JOINT_STATE  # noqa: E402
 from bus.node import Node  # noqa: E402
 from bus.proto import polybot_pb2 as pb  # noqa: E402
-from bus.zenoh_config import free_port  # noqa: E402
+from bus.zenoh_config import reserve_port  # noqa: E402
 
 
 def _through_backend(channel: str, senders: int, frames: int) -> float:
@@ -94,11 +94,13 @@ def main() -> None:
     p.add_argument("--frames", type=int, default=5000, help="frames per sender")
     p.add_argument("--senders", default="1,4")
     args = p.parse_args()
-    port = free_port()
+    held = reserve_port()
+    port = held.getsockname()[1]
     server = subprocess.Popen([sys.executable, "-m", "bus.can.server", "--port", str(port)],
                               stdout=subprocess.PIPE, text=True)
     try:
         assert server.stdout is not None and "listening" in server.stdout.readline()
+        held.close()
         channel = remote_channel(port)
         out = []
         for n in (int(s) for s in args.senders.split(",")):
@@ -107,6 +109,7 @@ def main() -> None:
                         "bare_python_can_frames_per_s": round(_bare(channel, n, args.frames))})
             print(json.dumps(out[-1]), file=sys.stderr, flush=True)
     finally:
+        held.close()
         server.terminate()
         server.wait(10)
     print(json.dumps({"bench": "can_throughput", "results": out}, indent=2))

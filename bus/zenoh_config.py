@@ -29,6 +29,20 @@ def free_port(host: str = LOOPBACK) -> int:
         return int(sock.getsockname()[1])
 
 
+def reserve_port(host: str = LOOPBACK) -> socket.socket:
+    """A free TCP port on ``host``, held until the socket is closed.
+
+    The socket is bound, not listening, with SO_REUSEPORT: nobody else can bind the port,
+    nor does the kernel hand it out, while a server that sets SO_REUSEPORT too
+    (``bus/can/server.py``) can. A child told the port gets it however long it takes to
+    start. Close the socket once the server listens.
+    """
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+    sock.bind((host, 0))
+    return sock
+
+
 def loopback_endpoint(port: int) -> str:
     return f"tcp/{LOOPBACK}:{port}"
 

@@ -22,7 +22,7 @@ from bus.can.load import CanReport
 from bus.can.server import remote_channel
 from bus.can.settings import CanSettings, configured
 from bus.errors import RunError, TransportError
-from bus.zenoh_config import LOOPBACK, free_port
+from bus.zenoh_config import LOOPBACK, reserve_port
 from deploy.processes import ProcessSpec
 
 SERVER_START_S = 10.0
@@ -74,14 +74,18 @@ def wait_listening(port: int, alive: Callable[[], bool]) -> None:
             time.sleep(0.05)
 
 
-def server_spec(plan: CanPlan, robot: str) -> tuple[ProcessSpec, CanSettings]:
-    """The run's python-can-remote server, and the settings every process reaches it by."""
+def server_spec(plan: CanPlan, robot: str
+                ) -> tuple[ProcessSpec, CanSettings, socket.socket]:
+    """The run's python-can-remote server, the settings every process reaches it by, and its
+    port, held (close it once the server listens): a port only probed as free could be
+    taken by another run's router while the server starts, and then answer for it."""
     assert plan.server_interface is not None
-    port = free_port()
+    held = reserve_port()
+    port = held.getsockname()[1]
     spec = ProcessSpec("can-server", robot, args=(
         "--port", str(port), "--interface", plan.server_interface,
         "--bitrate", str(plan.settings.bitrate)))
-    return spec, replace(plan.settings, interface="remote", channel=remote_channel(port))
+    return spec, replace(plan.settings, interface="remote", channel=remote_channel(port)), held
 
 
 def with_can(specs: list[ProcessSpec], settings: CanSettings, mode: str,

@@ -175,7 +175,7 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
     progress = progress or Progress(enabled=False)
     specs = process_specs(scenario, mode, record, scenario_path, wall_epoch,
                           robot_bus="can" if can is not None or can_modules else "zenoh")
-    plan = bus = None
+    plan = bus = held_port = None
     first: list[processes.ProcessSpec] = []     # started before the rest, in this order
     if can_modules:
         missing = sorted(set(can_modules) - set(scenario.module_ids))
@@ -192,15 +192,20 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
         plan = can_run.plan_bus(can, multiprocess=True)
         bus = plan.settings
         if plan.server_interface is not None:
-            server, bus = can_run.server_spec(plan, scenario.robot)
+            server, bus, held_port = can_run.server_spec(plan, scenario.robot)
             first.append(server)
         specs = can_run.with_can(specs, bus, mode, can_modules)
         if can_modules:
             first.append(can_run.bridge_spec(scenario.robot, bus))
     # Bad input ends here, before any process starts: placement, certificates, hosts.
-    placement = place(specs, manifest)
-    run_id = f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}-{uuid.uuid4().hex[:6]}"
-    hub = Hub.open(scenario.robot, placement, manifest, run_id)
+    try:
+        placement = place(specs, manifest)
+        run_id = f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}-{uuid.uuid4().hex[:6]}"
+        hub = Hub.open(scenario.robot, placement, manifest, run_id)
+    except BaseException:
+        if held_port is not None:
+            held_port.close()
+        raise
     out_dir.mkdir(parents=True, exist_ok=True)
     if banner:
         progress.say(banner)
@@ -213,6 +218,8 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
             child = processes.start(spec, out_dir, hub.client(spec.identity), here)
             started.append(child)
             _wait_ready(child, int(spec.args[1]) if spec.role == "can-server" else None)
+            if spec.role == "can-server" and held_port is not None:
+                held_port.close()      # it listens: the port is its own now
         sup_can = None if can_modules else bus
         node = Node(_supervisor_transport(hub.client("supervisor"), scenario,
                                           mode == "lockstep", sup_can),
@@ -221,6 +228,9 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
         processes.stop(started, 0.0)
         hub.close()
         raise
+    finally:
+        if held_port is not None:
+            held_port.close()
     supervisor = Supervisor(node, scenario, progress)
 
     interrupted = threading.Event()

@@ -31,7 +31,7 @@ from bus.catalogue import CAN_FRAME, JOINT_COMMAND, JOINT_STATE, LATCH_COMMAND, 
 from bus.errors import TransportError
 from bus.node import Node
 from bus.proto import polybot_pb2 as pb
-from bus.zenoh_config import free_port
+from bus.zenoh_config import reserve_port
 from tests.test_transport import wait_for
 
 pytestmark = pytest.mark.timeout(60)
@@ -57,15 +57,48 @@ def _has_vcan() -> bool:
 @pytest.fixture
 def remote_server() -> Iterator[str]:
     """A python-can-remote server on 127.0.0.1 (one a test: every test leaves no process)."""
-    port = free_port()
+    held = reserve_port()     # no test running beside this one takes it while the server starts
+    port = held.getsockname()[1]
     server = subprocess.Popen([sys.executable, "-m", "bus.can.server", "--port", str(port)],
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         assert "listening on" in server.stdout.readline()
+        held.close()
         yield f"ws://127.0.0.1:{port}/"
     finally:
+        held.close()
         server.terminate()
         server.wait(timeout=10)
+
+
+def test_the_runs_can_server_port_is_held_so_no_one_else_takes_it_while_it_starts() -> None:
+    """A port only probed as free was once taken by a router of a test beside it while the
+    CAN server started; the run's bridge then talked to that router."""
+    import socket
+
+    from deploy.can_run import plan_bus, server_spec
+
+    spec, settings, held = server_spec(plan_bus(CanSettings(), multiprocess=True), "t")
+    port = held.getsockname()[1]
+    try:
+        assert settings.channel == f"ws://127.0.0.1:{port}/" and spec.args[:2] == ("--port",
+                                                                                   str(port))
+        stranger = socket.socket()
+        with pytest.raises(OSError):
+            stranger.bind(("127.0.0.1", port))
+        stranger.close()
+        server = subprocess.Popen([sys.executable, "-m", "bus.can.server", *spec.args],
+                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            assert "listening on" in server.stdout.readline()   # it binds the held port
+            held.close()
+            bus = can.Bus(interface="remote", channel=settings.channel)
+            bus.shutdown()
+        finally:
+            server.terminate()
+            server.wait(timeout=10)
+    finally:
+        held.close()
 
 
 @pytest.fixture(params=["virtual", "emulated", "remote", "socketcan"])

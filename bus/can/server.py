@@ -4,7 +4,9 @@ Several processes on one machine without SocketCAN share a bus through it:
 each client's ``can.Bus(interface="remote", channel="ws://127.0.0.1:PORT/")``
 becomes a bus of the server's own interface (``virtual`` by default, or
 ``emulated`` for bit timing and arbitration) on one channel. It listens on
-loopback only and says ``listening on ws://...`` once it accepts clients.
+loopback only and says ``listening on ws://...`` once it accepts clients. It binds
+with SO_REUSEPORT, so that whoever starts it can hold the port until then
+(``bus.zenoh_config.reserve_port``): no other process takes it meanwhile.
 The server relays frames in the order it gets them.
 """
 
@@ -36,7 +38,10 @@ def main(argv: list[str] | None = None) -> int:
     config = {"interface": args.interface, "channel": args.channel}
     if args.interface == "emulated":
         config["bitrate"] = args.bitrate
-    server = RemoteServer(LOOPBACK, args.port, **config)
+    class HeldPortServer(RemoteServer):   # binds the port its launcher holds for it
+        allow_reuse_port = True
+
+    server = HeldPortServer(LOOPBACK, args.port, **config)
     stop = threading.Event()
 
     def on_signal(signum: int, frame: object) -> None:
