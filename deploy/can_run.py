@@ -78,7 +78,8 @@ def server_spec(plan: CanPlan, robot: str
                 ) -> tuple[ProcessSpec, CanSettings, socket.socket]:
     """The run's python-can-remote server, the settings every process reaches it by, and its
     port, held (close it once the server listens): a port only probed as free could be
-    taken by another run's router while the server starts, and then answer for it."""
+    taken by another process (a router of a run beside this one, say) while the server
+    starts, and then answer in its place."""
     assert plan.server_interface is not None
     held = reserve_port()
     port = held.getsockname()[1]
