@@ -20,7 +20,8 @@ demo: $(STAMP)
 	$(VENV)/bin/polybot run scenarios/g2_grow_arm.toml --transport zenoh --out runs/demo
 
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist loadgroup
+	$(PY) -m pytest -q -n 2 --dist loadgroup -m "not serial"
+	$(PY) -m pytest -q -m serial
 
 bench: $(STAMP)
 	$(PY) bench/speed_goals.py
