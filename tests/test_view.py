@@ -92,9 +92,9 @@ def test_view_serves_a_log_to_a_foxglove_client(grow_local_run: Path) -> None:
     assert len(scene.entities) >= 14 and log_time >= 0
 
 
-# Alone: with another test loading both cores, foxglove-sdk's server sometimes never sends
-# a subscription's messages (the channel advertised, time frames flowing; subscribing again
-# brings them), a defect the README names; in parallel it failed 1 make test in 6.
+# Alone: with another test loading both cores, the view's server sometimes never sends a
+# first subscription's messages (the channel advertised, time frames flowing; subscribing
+# again brings them), a defect the README names; in parallel it failed 1 make test in 6.
 @pytest.mark.serial
 def test_view_live_shows_what_a_replay_puts_on_the_bus(grow_local_run: Path) -> None:
     with polybot("replay", str(grow_local_run), "--loop", "--rate", "5",
