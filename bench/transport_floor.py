@@ -33,6 +33,7 @@ import json
 import multiprocessing as mp
 import os
 import platform
+import queue
 import resource
 import sys
 import threading
@@ -44,11 +45,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from speed_goals import CHAIN_GOALS_RTF  # noqa: E402
 
+from bus.flash import FirmwareConfig  # noqa: E402
 from bus.transport import open_transport  # noqa: E402
 from bus.zenoh_config import ZenohSettings, free_port, loopback_endpoint  # noqa: E402
 
 ROOT_KEY = "floor"
-STATE_EVERY_TICKS = 5           # bus/flash.py: FirmwareConfig.state_every_ticks
+STATE_EVERY_TICKS: int = FirmwareConfig.__dataclass_fields__["state_every_ticks"].default
 # the mean sizes in the demo's log (g2_grow_arm over Zenoh): a SenseFrame of 7 modules
 # 386 B, a Drive 112 B, a JointState 27 B
 FRAME_BYTES_PER_MODULE = 55
@@ -169,7 +171,14 @@ def measure(n: int, ticks: int, warmup: int, period_ms: float, router_in: str,
         time.sleep(1.0)                          # let every subscription reach the router
         router_cpu0 = time.process_time()
         go.set()
-        timed = result.get(timeout=3600)
+        while True:     # the physics process ends with the result, or says why it has none
+            try:
+                timed = result.get(timeout=1.0)
+                break
+            except queue.Empty:
+                if not physics_process.is_alive():
+                    raise SystemExit(f"{n} modules: the physics process ended without a "
+                                     "result (its error is above)") from None
         router_cpu = time.process_time() - router_cpu0
     finally:
         stop.set()
