@@ -107,11 +107,11 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     test``): its file, so that a module's fixtures are built once; or, for every file that
     reads a shared run, one group, so that each shared run is built once, not once a worker.
     """
-    sharing = {item.path for item in items
-               if SHARED_RUNS & set(getattr(item, "fixturenames", ()))}
+    reading = [item for item in items if SHARED_RUNS & set(getattr(item, "fixturenames", ()))]
+    for item in reading:
+        item.add_marker(pytest.mark.slow)
+    sharing = {item.path for item in reading}
     for item in items:
-        if SHARED_RUNS & set(getattr(item, "fixturenames", ())):
-            item.add_marker(pytest.mark.slow)
         group = "shared-runs" if item.path in sharing else item.path.stem
         item.add_marker(pytest.mark.xdist_group(group))
 
