@@ -218,8 +218,6 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
             child = processes.start(spec, out_dir, hub.client(spec.identity), here)
             started.append(child)
             _wait_ready(child, int(spec.args[1]) if spec.role == "can-server" else None)
-            if spec.role == "can-server" and held_port is not None:
-                held_port.close()      # it listens: the port is its own now
         sup_can = None if can_modules else bus
         node = Node(_supervisor_transport(hub.client("supervisor"), scenario,
                                           mode == "lockstep", sup_can),
@@ -228,7 +226,7 @@ def run_zenoh(scenario: Scenario, mode: str, out_dir: Path, progress: Progress |
         processes.stop(started, 0.0)
         hub.close()
         raise
-    finally:
+    finally:   # the CAN server listens (or the run ends): its port needs holding no longer
         if held_port is not None:
             held_port.close()
     supervisor = Supervisor(node, scenario, progress)
