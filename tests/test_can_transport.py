@@ -14,11 +14,13 @@ says how to make one).
 from __future__ import annotations
 
 import os
+import socket
 import subprocess
 import sys
 import time
 import uuid
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 
 import can
 import pytest
@@ -54,51 +56,46 @@ def _has_vcan() -> bool:
     return os.path.exists("/sys/class/net/vcan0")
 
 
-@pytest.fixture
-def remote_server() -> Iterator[str]:
-    """A python-can-remote server on 127.0.0.1 (one a test: every test leaves no process)."""
-    held = reserve_port()     # no test running beside this one takes it while the server starts
-    port = held.getsockname()[1]
-    server = subprocess.Popen([sys.executable, "-m", "bus.can.server", "--port", str(port)],
+@contextmanager
+def can_server(held: socket.socket, *args: str) -> Iterator[None]:
+    """``python -m bus.can.server`` on the port ``held`` keeps, until it listens there."""
+    server = subprocess.Popen([sys.executable, "-m", "bus.can.server", *args],
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        assert "listening on" in server.stdout.readline()
+        assert "listening on" in server.stdout.readline()   # it bound the held port
         held.close()
-        yield f"ws://127.0.0.1:{port}/"
+        yield
     finally:
         held.close()
         server.terminate()
         server.wait(timeout=10)
 
 
-def test_the_runs_can_server_port_is_held_so_no_one_else_takes_it_while_it_starts() -> None:
-    """A port only probed as free was once taken by a router of a test beside it while the
-    CAN server started; the run's bridge then talked to that router."""
-    import socket
+@pytest.fixture
+def remote_server() -> Iterator[str]:
+    """A python-can-remote server on 127.0.0.1 (one a test: every test leaves no process)."""
+    held = reserve_port()     # no test running beside this one takes it while the server starts
+    port = held.getsockname()[1]
+    with can_server(held, "--port", str(port)):
+        yield f"ws://127.0.0.1:{port}/"
 
+
+def test_the_runs_can_server_port_is_held_so_no_one_else_takes_it_while_it_starts() -> None:
+    """A port only probed as free was once taken by another process (a router of a test
+    beside it, most likely) while the CAN server started; the run's bridge then talked to
+    whatever had it."""
     from deploy.can_run import plan_bus, server_spec
 
     spec, settings, held = server_spec(plan_bus(CanSettings(), multiprocess=True), "t")
     port = held.getsockname()[1]
-    try:
-        assert settings.channel == f"ws://127.0.0.1:{port}/" and spec.args[:2] == ("--port",
-                                                                                   str(port))
-        stranger = socket.socket()
+    with held, socket.socket() as stranger:
         with pytest.raises(OSError):
             stranger.bind(("127.0.0.1", port))
-        stranger.close()
-        server = subprocess.Popen([sys.executable, "-m", "bus.can.server", *spec.args],
-                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        try:
-            assert "listening on" in server.stdout.readline()   # it binds the held port
-            held.close()
+        with can_server(held, *spec.args):
+            assert settings.channel == f"ws://127.0.0.1:{port}/" and spec.args[:2] == (
+                "--port", str(port))
             bus = can.Bus(interface="remote", channel=settings.channel)
             bus.shutdown()
-        finally:
-            server.terminate()
-            server.wait(timeout=10)
-    finally:
-        held.close()
 
 
 @pytest.fixture(params=["virtual", "emulated", "remote", "socketcan"])
