@@ -333,6 +333,10 @@ def test_a_saturated_bus_hands_frames_on_at_later_ticks():
         rx.close()
 
 
+# Alone: the emulated bus keeps wall-clock bit time, and the arbitration order needs the
+# four sends queued within the first frame's 1.1 ms; with another test loading both cores
+# the sender was once preempted longer (1 parallel make test in 7).
+@pytest.mark.serial
 def test_emulated_bus_delivers_no_earlier_than_the_bits_take():
     channel = uuid.uuid4().hex
     bitrate = 125_000
