@@ -27,6 +27,7 @@ bench: $(STAMP)
 	$(PY) bench/speed_goals.py
 	$(PY) bench/realtime_factor.py
 	$(PY) bench/transport_floor.py
+	$(PY) bench/zenoh_burst.py
 	$(PY) bench/physics_tick.py
 	$(PY) bench/hardware_figures.py
 	$(PY) bench/ik.py
