@@ -32,7 +32,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bus.transport import open_transport  # noqa: E402
+from bus.transport import Transport, open_transport  # noqa: E402
 from bus.zenoh_config import ZenohSettings, free_port, loopback_endpoint  # noqa: E402
 
 RUNTIME_ENV = "ZENOH_RUNTIME"
@@ -42,11 +42,12 @@ IDLE_S = 10.0
 END = b"end"
 
 
-def _client(endpoint: str):
+def _client(endpoint: str) -> Transport:
     return open_transport("zenoh", settings=ZenohSettings(mode="client", connect=(endpoint,)))
 
 
 def writer(endpoint: str, count: int) -> None:
+    """The writer client: the whole burst inside the trigger's receive callback."""
     transport = _client(endpoint)
     took: list[float] = []
 
@@ -67,6 +68,7 @@ def writer(endpoint: str, count: int) -> None:
 
 
 def reader(endpoint: str) -> None:
+    """The slow reader: counts the burst until its end mark, or until it stops coming."""
     transport = _client(endpoint)
     count, end = [0], threading.Event()
 
