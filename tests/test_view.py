@@ -54,7 +54,12 @@ def polybot(*args: str, pattern: str) -> Iterator[tuple[subprocess.Popen[str], s
 
 
 def receive(url: str, topic: str, timeout: float = 30.0) -> tuple[dict, int, bytes]:
-    """Connect, wait for ``topic`` to be advertised, subscribe, return its first message."""
+    """Connect, wait for ``topic`` to be advertised, subscribe, return its first message.
+
+    foxglove-sdk (0.30.3) can refuse a subscription to a channel it advertised a moment
+    before, with a status "Unknown channel ID: N" (seen 1 time in 12 in a live view): then
+    the client subscribes again, as the Foxglove app does when the topic is shown again.
+    """
     with connect(url, subprotocols=SUBPROTOCOLS, open_timeout=10, close_timeout=0.5) as ws:
         assert ws.subprotocol in SUBPROTOCOLS
         deadline = time.monotonic() + timeout
@@ -66,16 +71,23 @@ def receive(url: str, topic: str, timeout: float = 30.0) -> tuple[dict, int, byt
                 if op["op"] == "advertise":
                     channel = next((c for c in op["channels"] if c["topic"] == topic), channel)
                 if channel is not None:
-                    ws.send(json.dumps({"op": "subscribe",
-                                        "subscriptions": [{"id": 7, "channelId": channel["id"]}]}))
                     break
         assert channel is not None, f"{topic} was never advertised"
+        subscribe = json.dumps({"op": "subscribe",
+                                "subscriptions": [{"id": 7, "channelId": channel["id"]}]})
+        unknown = f"Unknown channel ID: {channel['id']}"
+        ws.send(subscribe)
         while time.monotonic() < deadline:
             frame = ws.recv(timeout=deadline - time.monotonic())
             if isinstance(frame, bytes) and frame[0] == MESSAGE_DATA:
                 sub, log_time = struct.unpack_from("<IQ", frame, 1)
                 assert sub == 7
                 return channel, log_time, frame[13:]
+            if isinstance(frame, str):
+                op = json.loads(frame)
+                if op["op"] == "status" and op.get("message") == unknown:
+                    time.sleep(0.05)
+                    ws.send(subscribe)
     raise AssertionError(f"no message on {topic}")
 
 
@@ -92,10 +104,6 @@ def test_view_serves_a_log_to_a_foxglove_client(grow_local_run: Path) -> None:
     assert len(scene.entities) >= 14 and log_time >= 0
 
 
-# Alone: with another test loading both cores, the view's server sometimes never sends a
-# first subscription's messages (the channel advertised, time frames flowing; subscribing
-# again brings them), a defect the README names; in parallel it failed 1 make test in 6.
-@pytest.mark.serial
 def test_view_live_shows_what_a_replay_puts_on_the_bus(grow_local_run: Path) -> None:
     with polybot("replay", str(grow_local_run), "--loop", "--rate", "5",
                  pattern=r"router at (tcp/127\.0\.0\.1:\d+)") as (_, endpoint):
