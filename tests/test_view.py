@@ -56,7 +56,7 @@ def receive(url: str, topic: str, timeout: float = 30.0) -> tuple[dict, int, byt
     """Connect, wait for ``topic`` to be advertised, subscribe, return its first message.
 
     foxglove-sdk (0.30.3) can refuse a subscription to a channel it advertised a moment
-    before, with a status "Unknown channel ID: N" (seen 1 time in 12 in a live view): then
+    before, with a status "Unknown channel ID: N" (2 of 62 live views probed): then
     the client subscribes again, as the Foxglove app does when the topic is shown again.
     """
     with connect(url, subprotocols=SUBPROTOCOLS, open_timeout=10, close_timeout=0.5) as ws:
