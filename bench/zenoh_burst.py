@@ -49,21 +49,20 @@ def _client(endpoint: str) -> Transport:
 def writer(endpoint: str, count: int) -> None:
     """The writer client: the whole burst inside the trigger's receive callback."""
     transport = _client(endpoint)
-    took: list[float] = []
+    took, done = [0.0], threading.Event()
 
     def on_go(key: str, payload: bytes) -> None:
         start = time.perf_counter()
         for _ in range(count):
             transport.publish("burst/data", b"x" * SAMPLE_BYTES)
         transport.publish("burst/data", END)
-        took.append(time.perf_counter() - start)
+        took[0] = time.perf_counter() - start
+        done.set()
 
     transport.subscribe("burst/go", on_go)
     print("ready", flush=True)
-    deadline = time.monotonic() + WAIT_S
-    while not took and time.monotonic() < deadline:
-        time.sleep(0.05)
-    print(json.dumps({"burst_s": round(took[0], 3) if took else None}), flush=True)
+    finished = done.wait(WAIT_S)
+    print(json.dumps({"burst_s": round(took[0], 3) if finished else None}), flush=True)
     transport.close()
 
 
@@ -78,7 +77,7 @@ def reader(endpoint: str) -> None:
             return
         count[0] += 1
         if count[0] % 100 == 0:
-            end.wait(0.01)      # a slow reader: the queues behind it fill
+            time.sleep(0.01)    # a slow reader: the queues behind it fill
 
     transport.subscribe("burst/data", on_data)
     print("ready", flush=True)
